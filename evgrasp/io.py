@@ -1,0 +1,251 @@
+"""The episode file: the one module that knows its layout (documented in docs/format.md).
+
+One HDF5 file per episode.  Events stream in as chunks (bounded memory whatever the
+episode length); everything is written under ``<name>.h5.tmp`` and renamed when the
+file is complete, so a file named ``.h5`` is always whole.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from evgrasp.events import EVENT_DTYPE, empty_events
+
+__all__ = ["LAYOUT_VERSION", "StepInfo", "EpisodeWriter", "EpisodeFile", "episode_path", "is_complete"]
+
+LAYOUT_VERSION = 1
+_EVENT_CHUNK = 1 << 16  # events per HDF5 chunk
+_COMPRESSION = dict(compression="gzip", compression_opts=1, shuffle=True)  # built into every HDF5: no plugin
+_STEP_DTYPE = np.dtype([("name", "S16"), ("t_start_us", "<i8"), ("t_end_us", "<i8"), ("lighting", "S8"), ("leds", "S8")])
+
+
+@dataclasses.dataclass(frozen=True)
+class StepInfo:
+    """One recording step (Section II-B): name, [t_start_us, t_end_us), lighting, which LED layout is shown."""
+
+    name: str
+    t_start_us: int
+    t_end_us: int
+    lighting: str
+    leds: str | None
+
+
+def episode_path(out_dir, episode_id: str) -> Path:
+    """``OUT/episodes/<episode id>.h5``."""
+    return Path(out_dir) / "episodes" / f"{episode_id}.h5"
+
+
+def is_complete(path) -> bool:
+    """True when ``path`` exists and opens as a finished episode file."""
+    try:
+        with h5py.File(path, "r") as f:
+            return bool(f.attrs.get("complete", False))
+    except (OSError, KeyError):
+        return False
+
+
+class EpisodeWriter:
+    """Streams one episode to ``path`` (via ``path.tmp``).  Use as a context manager:
+    on an exception the temporary file is removed and nothing that looks complete is left."""
+
+    def __init__(self, path, *, width: int, height: int, K: np.ndarray, attrs: dict | None = None,
+                 overwrite: bool = False):
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise FileExistsError(f"{self.path} exists; pass overwrite=True (generate.py --overwrite) to replace it")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(self.path.name + ".tmp")
+        self.f = h5py.File(self.tmp, "w")
+        self.width, self.height = int(width), int(height)
+        self.f.attrs["layout_version"] = LAYOUT_VERSION
+        self.f.attrs["complete"] = False
+        for k, v in (attrs or {}).items():
+            self.f.attrs[k] = v if isinstance(v, (int, float, str, np.integer, np.floating)) else json.dumps(v)
+        calib = self.f.create_group("calib")
+        calib["K"] = np.asarray(K, dtype=np.float64)
+        calib.attrs["width"], calib.attrs["height"] = self.width, self.height
+        ev = self.f.create_group("events")
+        for name in EVENT_DTYPE.names:
+            dtype = np.uint16 if name in ("x", "y") else EVENT_DTYPE[name]
+            ev.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(_EVENT_CHUNK,), **_COMPRESSION)
+        self.n_events = 0
+        self._ms_to_idx: list[int] = []
+        self._last_t = -1
+
+    # -- events -------------------------------------------------------------------------
+    def add_events(self, events: np.ndarray) -> None:
+        """Append a chunk of events (sorted, not earlier than anything written before)."""
+        n = len(events)
+        if n == 0:
+            return
+        t = events["t"]
+        if t[0] < self._last_t or np.any(np.diff(t) < 0):
+            raise ValueError("events must be appended in time order")
+        # DSEC's ms_to_idx: entry i = index of the first event with t >= 1000 i.
+        m0, m1 = len(self._ms_to_idx), int(t[-1] // 1000) + 1
+        if m1 > m0:
+            bounds = np.arange(m0, m1, dtype=np.int64) * 1000
+            self._ms_to_idx.extend((self.n_events + np.searchsorted(t, bounds, side="left")).tolist())
+        ev = self.f["events"]
+        for name in EVENT_DTYPE.names:
+            d = ev[name]
+            d.resize((self.n_events + n,))
+            d[self.n_events:] = events[name]
+        self.n_events += n
+        self._last_t = int(t[-1])
+
+    # -- metadata and ground truth -------------------------------------------------------
+    def set_steps(self, steps) -> None:
+        rows = np.array([(s.name, s.t_start_us, s.t_end_us, s.lighting, s.leds or "") for s in steps], dtype=_STEP_DTYPE)
+        self.f.create_dataset("steps", data=rows)
+        self.f.attrs["lighting"] = json.dumps({s.name: s.lighting for s in steps})
+
+    def set_group(self, group: str, arrays: dict) -> None:
+        """Write ``/group/<name>`` datasets (nested names like ``led_world/good`` allowed)."""
+        for name, a in arrays.items():
+            a = np.asarray(a)
+            kw = _COMPRESSION if a.nbytes > 1 << 16 else {}
+            if a.dtype.kind == "U":
+                a = a.astype("S")
+            self.f.create_dataset(f"{group}/{name}", data=a, **kw)
+
+    def close(self, duration_us: int) -> Path:
+        """Finish the file: complete ``ms_to_idx`` up to the episode end, mark complete, rename."""
+        n_ms = int(duration_us // 1000) + 1
+        ms = self._ms_to_idx[:n_ms] + [self.n_events] * max(0, n_ms - len(self._ms_to_idx))
+        self.f["events"].create_dataset("ms_to_idx", data=np.asarray(ms, dtype=np.int64))
+        self.f.attrs["duration_us"] = int(duration_us)
+        self.f.attrs["num_events"] = int(self.n_events)
+        self.f.attrs["complete"] = True
+        self.f.close()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self.f.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None and self.f.id.valid:
+            self.abort()
+        elif self.f.id.valid:
+            self.abort()  # left open without close(): never leave a half file
+            raise RuntimeError("EpisodeWriter left without close(duration_us); the episode was discarded")
+        return False
+
+
+class EpisodeFile:
+    """Read an episode file lazily: events are sliced by time without loading the whole file."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FileNotFoundError(f"no episode file at {self.path}")
+        self.f = h5py.File(self.path, "r")
+        if not self.f.attrs.get("complete", False):
+            self.f.close()
+            raise ValueError(f"{self.path} is incomplete (interrupted write); regenerate it")
+
+    # -- metadata -------------------------------------------------------------------------
+    @property
+    def attrs(self) -> dict:
+        out = {}
+        for k, v in self.f.attrs.items():
+            if isinstance(v, str) and v[:1] in "{[":
+                try:
+                    v = json.loads(v)
+                except json.JSONDecodeError:
+                    pass
+            out[k] = v
+        return out
+
+    @property
+    def config(self) -> dict:
+        return json.loads(self.f.attrs["config"]) if "config" in self.f.attrs else {}
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.f["calib/K"][()]
+
+    @property
+    def width(self) -> int:
+        return int(self.f["calib"].attrs["width"])
+
+    @property
+    def height(self) -> int:
+        return int(self.f["calib"].attrs["height"])
+
+    @property
+    def duration_us(self) -> int:
+        return int(self.f.attrs["duration_us"])
+
+    @property
+    def num_events(self) -> int:
+        return int(self.f["events/t"].shape[0])
+
+    @property
+    def steps(self) -> list[StepInfo]:
+        return [StepInfo(r["name"].decode(), int(r["t_start_us"]), int(r["t_end_us"]), r["lighting"].decode(),
+                         r["leds"].decode() or None) for r in self.f["steps"][()]]
+
+    def step(self, name: str) -> StepInfo:
+        for s in self.steps:
+            if s.name == name:
+                return s
+        raise KeyError(f"no step {name!r}; steps are {[s.name for s in self.steps]}")
+
+    def gt(self, name: str) -> np.ndarray:
+        return self.f[f"gt/{name}"][()]
+
+    def scene(self, name: str) -> np.ndarray:
+        return self.f[f"scene/{name}"][()]
+
+    # -- events ---------------------------------------------------------------------------
+    def events(self, t0_us: int | None = None, t1_us: int | None = None) -> np.ndarray:
+        """Events with ``t0_us <= t < t1_us`` (whole stream by default), as an EVENT_DTYPE array."""
+        ev = self.f["events"]
+        n = ev["t"].shape[0]
+        i0, i1 = self._index(t0_us, 0), self._index(t1_us, n)
+        out = np.empty(max(0, i1 - i0), dtype=EVENT_DTYPE)
+        if len(out) == 0:
+            return empty_events()
+        for name in EVENT_DTYPE.names:
+            out[name] = ev[name][i0:i1]
+        return out
+
+    def _index(self, t_us, default: int) -> int:
+        """Index of the first event with t >= t_us, via ms_to_idx then a search inside one millisecond."""
+        if t_us is None:
+            return default
+        ms = self.f["events/ms_to_idx"]
+        n = self.f["events/t"].shape[0]
+        m = int(t_us // 1000)
+        if m < 0:
+            return 0
+        if m >= ms.shape[0]:
+            return n
+        lo = int(ms[m])
+        hi = int(ms[m + 1]) if m + 1 < ms.shape[0] else n
+        if hi <= lo:
+            return lo
+        return lo + int(np.searchsorted(self.f["events/t"][lo:hi], t_us, side="left"))
+
+    def close(self):
+        self.f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
