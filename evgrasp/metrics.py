@@ -1,0 +1,232 @@
+"""The rectangle metric for grasp detection (Section VI-B, eq. (15)).
+
+A predicted grasp is correct when, for SOME ground-truth grasp of the image,
+both hold:
+
+- Jaccard index ``J = |g_p ∩ g_t| / |g_p ∪ g_t|`` (eq. (15)) strictly greater
+  than the Jaccard threshold (25% in the paper), and
+- angle difference, with 180° wrap-around, at most the angle threshold (30°).
+
+Both conditions are checked against the same ground-truth grasp.  Top-1
+accuracy takes the highest-scoring prediction of each image (Section VI-C).
+
+Rectangles are (4, 2) pixel corners in LED order 1-4 (grasping edges (1,2) and
+(3,4)); see :mod:`evgrasp.markers`.  Overlaps are exact polygon geometry
+(shapely), not rasterisation.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import shapely
+
+from evgrasp.markers import POLYGON_ORDER, corners_to_grasp
+
+__all__ = [
+    "TABLE1_JACCARDS", "TABLE1_ANGLE_DEG", "TABLE2_ANGLES_DEG", "TABLE2_JACCARD",
+    "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
+    "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown",
+]
+
+# Table I: Jaccard thresholds at a 30° angle threshold; Table II: angle thresholds at 25% Jaccard.
+TABLE1_JACCARDS = (0.25, 0.30, 0.35, 0.40)
+TABLE1_ANGLE_DEG = 30.0
+TABLE2_ANGLES_DEG = (15.0, 20.0, 25.0, 30.0)
+TABLE2_JACCARD = 0.25
+
+
+def _as_rects(corners, name: str) -> np.ndarray:
+    """Any (4, 2) or (N, 4, 2) corner array (or list of them) -> (N, 4, 2) float64."""
+    c = np.asarray(corners, dtype=np.float64)
+    if c.size == 0:
+        return np.zeros((0, 4, 2))
+    if c.shape[-2:] != (4, 2):
+        raise ValueError(f"{name} must be (4, 2) or (N, 4, 2) corner arrays in LED order, got shape {c.shape}")
+    return c.reshape(-1, 4, 2)
+
+
+def _polygons(rects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 4, 2) LED-order corners -> shapely polygons (N,) and a validity mask (N,).
+
+    Invalid: any non-finite coordinate, zero area, or a self-intersecting outline
+    (corners not in LED order); those rectangles overlap nothing.
+    """
+    n = rects.shape[0]
+    ok = np.all(np.isfinite(rects), axis=(1, 2))
+    ring = rects[:, list(POLYGON_ORDER), :]
+    ring = np.where(ok[:, None, None], ring, 0.0)
+    polys = shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1)) if n else np.zeros(0, dtype=object)
+    ok &= shapely.is_valid(polys) & (shapely.area(polys) > 0.0)
+    return polys, ok
+
+
+def rect_iou_matrix(a, b) -> np.ndarray:
+    """Jaccard index (eq. (15)) of every pair: a (N, 4, 2), b (M, 4, 2) pixels -> (N, M) float64 in [0, 1].
+
+    A degenerate rectangle (NaN/inf corner, zero area, self-intersecting outline)
+    has IoU 0.0 with everything, itself included.
+    """
+    ra, rb = _as_rects(a, "a"), _as_rects(b, "b")
+    out = np.zeros((ra.shape[0], rb.shape[0]))
+    if out.size == 0:
+        return out
+    pa, oka = _polygons(ra)
+    pb, okb = _polygons(rb)
+    ia, ib = np.nonzero(oka[:, None] & okb[None, :])
+    if ia.size:
+        inter = shapely.area(shapely.intersection(pa[ia], pb[ib]))
+        union = shapely.area(pa[ia]) + shapely.area(pb[ib]) - inter
+        out[ia, ib] = np.clip(inter / union, 0.0, 1.0)
+    return out
+
+
+def rect_iou(a, b) -> float:
+    """Jaccard index (eq. (15)) of two (4, 2) LED-order rectangles; 0.0 if either is degenerate."""
+    ra, rb = _as_rects(a, "a"), _as_rects(b, "b")
+    if ra.shape[0] != 1 or rb.shape[0] != 1:
+        raise ValueError(f"rect_iou takes two (4, 2) rectangles; use rect_iou_matrix for batches, "
+                         f"got {np.shape(a)} and {np.shape(b)}")
+    return float(rect_iou_matrix(ra, rb)[0, 0])
+
+
+def angle_diff(a_deg, b_deg):
+    """Undirected angle difference in degrees, in [0, 90]: grasp angles wrap at 180° (0° and 179° are 1° apart).
+
+    Broadcasts like numpy; NaN in gives NaN out.
+    """
+    d = np.mod(np.asarray(a_deg, dtype=np.float64) - np.asarray(b_deg, dtype=np.float64), 180.0)
+    return np.minimum(d, 180.0 - d)
+
+
+def grasp_angle(corners) -> np.ndarray:
+    """(..., 4, 2) LED-order corners -> (...) θ in [0°, 180°), the direction of the auxiliary edge 1->3."""
+    return corners_to_grasp(corners)[..., 4]
+
+
+def _match(pred: np.ndarray, gts: np.ndarray):
+    """IoU (P, G) and angle difference (P, G) of predictions against ground truths."""
+    iou = rect_iou_matrix(pred, gts)
+    dang = angle_diff(grasp_angle(pred)[:, None], grasp_angle(gts)[None, :])
+    return iou, dang
+
+
+def is_correct(pred_corners, gt_corners_list, jaccard: float = 0.25, angle_deg: float = 30.0) -> bool:
+    """Rectangle metric (Section VI-B) for one (4, 2) prediction against (G, 4, 2) ground truths.
+
+    True when some ground-truth grasp has IoU > ``jaccard`` and angle difference
+    <= ``angle_deg`` with the prediction.  No ground truth -> False.
+    """
+    pred = _as_rects(pred_corners, "pred_corners")
+    if pred.shape[0] != 1:
+        raise ValueError(f"is_correct takes one (4, 2) prediction, got shape {np.shape(pred_corners)}")
+    gts = _as_rects(gt_corners_list, "gt_corners_list")
+    if gts.shape[0] == 0:
+        return False
+    iou, dang = _match(pred, gts)
+    return bool(np.any((iou > jaccard) & (dang <= angle_deg)))
+
+
+def _top1(preds, scores) -> np.ndarray | None:
+    """The highest-scoring (4, 2) prediction of one image, or None if it has none."""
+    p = _as_rects(preds, "preds")
+    if p.shape[0] == 0:
+        return None
+    if scores is None:
+        return p[:1]
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    if s.shape[0] != p.shape[0]:
+        raise ValueError(f"scores must give one score per prediction, got {s.shape[0]} scores for {p.shape[0]}")
+    return p[int(np.argmax(s))][None]
+
+
+def _top1_tables(preds_per_image, gts_per_image, scores_per_image):
+    """Per image: IoU (G,) and angle difference (G,) of its top-1 prediction against each ground truth."""
+    if len(preds_per_image) != len(gts_per_image):
+        raise ValueError(f"got predictions for {len(preds_per_image)} images and ground truth "
+                         f"for {len(gts_per_image)}; pass one entry per image in both")
+    if scores_per_image is not None and len(scores_per_image) != len(preds_per_image):
+        raise ValueError("scores_per_image must have one entry per image (or be None: predictions sorted by score)")
+    out = []
+    for i, (preds, gts) in enumerate(zip(preds_per_image, gts_per_image)):
+        top = _top1(preds, None if scores_per_image is None else scores_per_image[i])
+        g = _as_rects(gts, "gts")
+        if top is None or g.shape[0] == 0:
+            out.append((np.zeros(0), np.zeros(0)))
+        else:
+            iou, dang = _match(top, g)
+            out.append((iou[0], dang[0]))
+    return out
+
+
+def _accuracy(tables, jaccard: float, angle_deg: float) -> float:
+    if not tables:
+        return float("nan")
+    return float(np.mean([bool(np.any((iou > jaccard) & (d <= angle_deg))) for iou, d in tables]))
+
+
+def top1_correct(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_image: Sequence | None = None,
+                 jaccard: float = 0.25, angle_deg: float = 30.0) -> np.ndarray:
+    """(N,) bool: is each image's top-1 prediction correct (rectangle metric)?
+
+    preds_per_image: N entries of (P_i, 4, 2) corners; gts_per_image: N entries of
+    (G_i, 4, 2).  scores_per_image: N entries of (P_i,) scores, or None when the
+    predictions are already sorted by decreasing score.  An image with no
+    prediction (or no ground truth) counts as incorrect.
+    """
+    tables = _top1_tables(preds_per_image, gts_per_image, scores_per_image)
+    return np.array([bool(np.any((iou > jaccard) & (d <= angle_deg))) for iou, d in tables], dtype=bool)
+
+
+def top1_accuracy(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_image: Sequence | None = None,
+                  jaccard: float = 0.25, angle_deg: float = 30.0) -> float:
+    """Fraction of images whose top-1 prediction is correct (see :func:`top1_correct`); NaN for no images."""
+    ok = top1_correct(preds_per_image, gts_per_image, scores_per_image, jaccard, angle_deg)
+    return float(ok.mean()) if ok.size else float("nan")
+
+
+def paper_tables(preds_per_image: Sequence, gts_per_image: Sequence,
+                 scores_per_image: Sequence | None = None) -> dict:
+    """Top-1 accuracies on the grids of the paper's Table I and Table II (fractions in [0, 1]).
+
+    Returns a JSON-able dict::
+
+        {"n_images": N,
+         "table1": {"angle_deg": 30.0, "jaccard": [0.25, 0.30, 0.35, 0.40], "accuracy": [...]},
+         "table2": {"jaccard": 0.25, "angle_deg": [15.0, 20.0, 25.0, 30.0], "accuracy": [...]}}
+    """
+    tables = _top1_tables(preds_per_image, gts_per_image, scores_per_image)
+    return {
+        "n_images": len(tables),
+        "table1": {"angle_deg": TABLE1_ANGLE_DEG, "jaccard": list(TABLE1_JACCARDS),
+                   "accuracy": [_accuracy(tables, j, TABLE1_ANGLE_DEG) for j in TABLE1_JACCARDS]},
+        "table2": {"jaccard": TABLE2_JACCARD, "angle_deg": list(TABLE2_ANGLES_DEG),
+                   "accuracy": [_accuracy(tables, TABLE2_JACCARD, a) for a in TABLE2_ANGLES_DEG]},
+    }
+
+
+def tables_markdown(results: dict, splits: Sequence[str] = ("image-wise", "object-wise")) -> str:
+    """Markdown for Tables I and II in the paper's layout (accuracies in %).
+
+    results: {row label (e.g. "Light", "Dark"): {split name: paper_tables(...)}};
+    a missing split prints as "-".
+    """
+    def block(key: str, title: str, thr_key: str, fmt) -> list[str]:
+        any_t = next((t for row in results.values() for t in row.values()), None)
+        thr = any_t[key][thr_key] if any_t else (TABLE1_JACCARDS if key == "table1" else TABLE2_ANGLES_DEG)
+        head = "| Light condition | " + " | ".join(f"{s} {fmt(v)}" for s in splits for v in thr) + " |"
+        lines = [title, "", head, "|---" * (1 + len(splits) * len(thr)) + "|"]
+        for label, row in results.items():
+            cells = []
+            for s in splits:
+                t = row.get(s)
+                acc = t[key]["accuracy"] if t else [float("nan")] * len(thr)
+                cells += ["-" if not np.isfinite(a) else f"{100 * a:.1f}" for a in acc]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        return lines
+
+    t1 = block("table1", f"Table I: accuracy (%) at Jaccard thresholds (angle threshold {TABLE1_ANGLE_DEG:g}°)",
+               "jaccard", lambda v: f"{100 * v:g}%")
+    t2 = block("table2", f"Table II: accuracy (%) at angle thresholds (Jaccard threshold {100 * TABLE2_JACCARD:g}%)",
+               "angle_deg", lambda v: f"{v:g}°")
+    return "\n".join(t1 + [""] + t2) + "\n"
