@@ -1,0 +1,247 @@
+"""Dataset generation: plan episodes, run them (one process, N processes or Ray), keep a manifest.
+
+Every episode is a pure function of (run configuration, object, index): its seed comes from
+:func:`evgrasp.record.episode_seed`, never from order or worker, so the files are the same
+bytes whatever the number of workers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+import evgrasp
+from evgrasp.io import episode_path, is_complete
+
+__all__ = ["RunConfig", "Episode", "plan_episodes", "run_episode", "generate", "verify", "file_sha256"]
+
+PRESETS = ("default", "smoke", "paper")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """What a generation run makes.  ``objects``: a count (first N defaults, spread over families) or names."""
+
+    preset: str = "default"
+    objects: tuple = ()
+    seed: int = 0
+    episodes_per_object: int = 1
+    led_periods_us: tuple | None = None
+    lighting: str = "bright"  # lighting of the two LED steps; the object steps are dark then bright (Section II-B)
+    mesh_dir: str | None = None
+    previews: bool = True
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
+        if self.lighting not in ("bright", "dark"):
+            raise ValueError(f"--lighting must be 'bright' or 'dark', got {self.lighting!r}")
+        if self.episodes_per_object < 1:
+            raise ValueError("episodes_per_object must be at least 1")
+
+    def default_object_count(self) -> int:
+        return {"default": 3, "smoke": 1, "paper": 91}[self.preset]
+
+    def hash(self) -> str:
+        """Identity of the configuration (what makes an episode's bytes), for the manifest."""
+        d = dataclasses.asdict(self)
+        d.pop("previews")
+        d.pop("objects")
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    episode_id: str
+    object_name: str
+    index: int
+    seed: int
+
+
+def plan_episodes(cfg: RunConfig) -> list[Episode]:
+    from sim.envs import resolve_objects
+
+    from evgrasp.record import episode_seed
+
+    spec = cfg.objects if cfg.objects else (str(cfg.default_object_count()),)
+    if len(spec) == 1 and str(spec[0]).isdigit():
+        names = resolve_objects(int(spec[0]), mesh_dir=cfg.mesh_dir)
+    else:
+        names = resolve_objects(list(spec), mesh_dir=cfg.mesh_dir)
+    return [Episode(f"{n}-{i:02d}", n, i, episode_seed(cfg.seed, n, i))
+            for n in names for i in range(cfg.episodes_per_object)]
+
+
+def rig_config(cfg: RunConfig, object_name: str):
+    from sim.envs import RigConfig
+
+    rc = RigConfig.smoke() if cfg.preset == "smoke" else RigConfig()
+    kw = {"object_name": object_name, "led_lighting": cfg.lighting, "mesh_dir": cfg.mesh_dir}
+    if cfg.led_periods_us is not None:
+        kw["led_periods_us"] = tuple(cfg.led_periods_us)
+    return dataclasses.replace(rc, **kw)
+
+
+def run_episode(cfg: RunConfig, ep: Episode, out_dir, overwrite: bool = False, progress=None) -> dict:
+    """Generate one episode file (and its previews).  Pure in (cfg, ep): same inputs, same bytes."""
+    from sim.envs import GraspRig
+
+    from evgrasp.record import record_episode
+
+    path = episode_path(out_dir, ep.episode_id)
+    rig_seed, emu_seed = np.random.SeedSequence(ep.seed).generate_state(2, dtype=np.uint32)
+    rig = GraspRig(rig_config(cfg, ep.object_name), seed=int(rig_seed))
+    stats = record_episode(rig, path, seed=int(emu_seed), overwrite=overwrite, progress=progress,
+                           attrs={"episode_id": ep.episode_id, "episode_seed": ep.seed, "run_seed": cfg.seed,
+                                  "config_hash": cfg.hash()})
+    if cfg.previews:
+        from evgrasp.preview import write_previews
+
+        write_previews(path, Path(out_dir) / "previews")
+    return {**stats, **manifest_entry(cfg, ep, path)}
+
+
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def manifest_entry(cfg: RunConfig, ep: Episode, path) -> dict:
+    from evgrasp.io import EpisodeFile
+
+    with EpisodeFile(path) as f:
+        steps = {s.name: {"t_start_us": s.t_start_us, "t_end_us": s.t_end_us, "lighting": s.lighting,
+                          "events": int(f.f["events/ms_to_idx"][min(s.t_end_us // 1000, f.duration_us // 1000)]
+                                        - f.f["events/ms_to_idx"][s.t_start_us // 1000])} for s in f.steps}
+        n, dur = f.num_events, f.duration_us
+    return {"episode_id": ep.episode_id, "object": ep.object_name, "index": ep.index, "seed": ep.seed,
+            "config_hash": cfg.hash(), "evgrasp_version": evgrasp.__version__,
+            "file": os.path.relpath(path, Path(path).parent.parent), "bytes": os.path.getsize(path),
+            "events": n, "duration_us": dur, "steps": steps, "sha256": file_sha256(path)}
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def load_manifest(out_dir) -> dict:
+    p = Path(out_dir) / "manifest.json"
+    return json.loads(p.read_text()) if p.exists() else {"episodes": {}}
+
+
+def check_writable(out_dir) -> Path:
+    out = Path(out_dir)
+    try:
+        (out / "episodes").mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_probe"
+        probe.write_bytes(b"ok")
+        probe.unlink()
+    except OSError as e:
+        raise SystemExit(f"error: cannot write to {out} ({e.strerror}); choose another --out") from None
+    free = shutil.disk_usage(out).free
+    if free < 200 * 2**20:
+        raise SystemExit(f"error: only {free / 2**20:.0f} MiB free under {out}; free some space or choose another --out")
+    return out
+
+
+def generate(cfg: RunConfig, out_dir, *, overwrite: bool = False, workers: int = 1, ray_address: str | None = None,
+             only: set | None = None, command: str = "") -> dict:
+    """Generate every planned episode not already complete; returns a summary."""
+    from tqdm import tqdm
+
+    out = check_writable(out_dir)
+    plan = plan_episodes(cfg)
+    if only is not None:
+        plan = [e for e in plan if e.episode_id in only]
+    manifest = load_manifest(out)
+    manifest.update({"run": {**dataclasses.asdict(cfg), "config_hash": cfg.hash()}, "evgrasp_version": evgrasp.__version__})
+    todo = []
+    for ep in plan:
+        p = episode_path(out, ep.episode_id)
+        done = p.exists() and is_complete(p) and ep.episode_id in manifest["episodes"] and not overwrite
+        if not done:
+            p.with_name(p.name + ".tmp").unlink(missing_ok=True)  # an interrupted write: redo it
+            todo.append(ep)
+    wall0 = time.perf_counter()
+    results = []
+    sim_total_ms = sum(_expected_ms(cfg, e) for e in todo)
+    bar = tqdm(total=round(sim_total_ms), unit="sim-ms", desc=f"{len(todo)} episodes", dynamic_ncols=True,
+               disable=None)
+    events_seen = [0]
+
+    def on_done(res):
+        manifest["episodes"][res["episode_id"]] = {k: v for k, v in res.items() if k not in ("path",)}
+        _write_json_atomic(out / "manifest.json", manifest)
+        results.append(res)
+        bar.set_postfix(done=f"{len(results)}/{len(todo)}",
+                        ev_s=f"{events_seen[0] / max(1e-9, time.perf_counter() - wall0):.3g}")
+
+    try:
+        if ray_address is not None:
+            from evgrasp.distributed import run_ray
+
+            run_ray(cfg, todo, out, overwrite, ray_address, on_done, bar, events_seen)
+        elif workers > 1:
+            from evgrasp.distributed import run_processes
+
+            run_processes(cfg, todo, out, overwrite, workers, on_done, bar, events_seen)
+        else:
+            for ep in todo:
+                last = [0.0]
+
+                def progress(ms, n_new, last=last):
+                    bar.update(round(ms - last[0]))
+                    last[0] = ms
+                    events_seen[0] += n_new
+
+                on_done(run_episode(cfg, ep, out, overwrite=True, progress=progress))
+    finally:
+        bar.close()
+    wall = time.perf_counter() - wall0
+    summary = {
+        "episodes": len(plan), "generated": len(results), "skipped": len(plan) - len(todo),
+        "events": int(sum(r["events"] for r in results)), "sim_s": float(sum(r["sim_s"] for r in results)),
+        "wall_s": wall, "out": str(out.resolve()),
+    }
+    from evgrasp.card import write_card
+
+    write_card(out, manifest, command=command)
+    return summary
+
+
+def _expected_ms(cfg: RunConfig, ep: Episode) -> float:
+    from sim.envs import GraspRig  # noqa: F401  (cheap: the config alone gives the duration)
+
+    rc = rig_config(cfg, ep.object_name)
+    return rc.duration_us / 1000.0 if hasattr(rc, "duration_us") else 0.0
+
+
+def verify(out_dir) -> dict:
+    """Check every episode against the manifest: missing, truncated/corrupted (checksum) or incomplete files."""
+    out = Path(out_dir)
+    manifest = load_manifest(out)
+    if not manifest["episodes"]:
+        raise SystemExit(f"error: {out} has no manifest.json with episodes; is it a generated dataset folder?")
+    report = {"ok": [], "missing": [], "corrupted": [], "incomplete": []}
+    for eid, entry in sorted(manifest["episodes"].items()):
+        p = out / entry["file"]
+        if not p.exists():
+            report["missing"].append(eid)
+        elif not is_complete(p):
+            report["incomplete"].append(eid)
+        elif os.path.getsize(p) != entry["bytes"] or file_sha256(p) != entry["sha256"]:
+            report["corrupted"].append(eid)
+        else:
+            report["ok"].append(eid)
+    return report

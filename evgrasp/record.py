@@ -1,0 +1,202 @@
+"""Recording an episode: the twin's frames -> DAVIS events -> one episode file.
+
+Temporal sampling (issue 3): the scene is rendered at least every ``max_dt_us`` and more
+often where the camera moves fast enough that some pixel's log intensity changes by more
+than ``max_log_change`` x the smallest contrast threshold between renders (ESIM's adaptive
+sampling, Rebecq et al. 2018).  LED switching instants get frames of their own, composited
+from the neighbouring render's LED mask (``sim.envs.compose``) instead of re-rendering: the
+background is interpolated in log intensity exactly as the emulator interpolates between
+samples, and the LED pixels switch at the exact instant, so blink edges are exact.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+import evgrasp
+from evgrasp.emulator import DVSEmulator, DVSParams
+from evgrasp.events import concat_events
+from evgrasp.io import EpisodeWriter
+
+__all__ = ["SamplingParams", "episode_seed", "switch_times", "record_episode"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplingParams:
+    """Scene sampling for the emulator.
+
+    max_dt_us: longest interval between renders (1 kHz: the image moves < 1 px per render).
+    min_dt_us: shortest interval adaptive refinement may reach.
+    max_log_change: refinement bound, as a fraction of min(c_pos, c_neg) (ESIM uses ~0.5 and below).
+    flush_ms: events are written to the file every this many milliseconds of simulated time.
+    """
+
+    max_dt_us: int = 1000
+    min_dt_us: int = 250
+    max_log_change: float = 1.0
+    flush_ms: int = 200
+
+    def __post_init__(self):
+        if not 0 < self.min_dt_us <= self.max_dt_us:
+            raise ValueError(f"need 0 < min_dt_us <= max_dt_us, got {self.min_dt_us}, {self.max_dt_us}")
+        if self.max_log_change <= 0:
+            raise ValueError("max_log_change must be positive")
+
+
+def episode_seed(run_seed: int, object_name: str, index: int) -> int:
+    """Per-episode seed from the run seed and the episode's identity (never from order or worker)."""
+    ss = np.random.SeedSequence([int(run_seed), zlib.crc32(object_name.encode()), int(index)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def switch_times(rig, t0_us: int, t1_us: int) -> np.ndarray:
+    """Instants in (t0_us, t1_us] where the lit-LED state changes: blink edges and LED-step boundaries."""
+    cand = []
+    for s in rig.steps:
+        if s.leds is None:
+            continue
+        lo, hi = max(t0_us, s.t_start_us - 1), min(t1_us, s.t_end_us)
+        if lo >= hi:
+            continue
+        cand.append([s.t_start_us, s.t_end_us])
+        for period, phase in zip(rig.led_periods_us, rig.led_phase_us):
+            half = period / 2.0
+            k0 = np.floor((lo - phase) / half)
+            k = np.arange(k0, np.ceil((hi - phase) / half) + 1)
+            cand.append(np.ceil(phase + k * half))  # led_on flips at phase + k * period / 2
+    if not cand:
+        return np.zeros(0, dtype=np.int64)
+    t = np.unique(np.concatenate([np.asarray(c, dtype=np.float64).ravel() for c in cand])).astype(np.int64)
+    t = t[(t > t0_us) & (t <= t1_us)]
+    # Keep only instants where the state really changes (rounding to whole microseconds may shift an edge by < 1 us).
+    if len(t):
+        before = np.array([rig.led_state(x - 1) for x in t])
+        after = np.array([rig.led_state(x) for x in t])
+        t = t[np.any(before != after, axis=1)]
+    return t
+
+
+class _Recorder:
+    """Feeds the emulator frame by frame over one episode (see the module docstring)."""
+
+    def __init__(self, rig, emulator: DVSEmulator, sampling: SamplingParams, eps: float, c_min: float):
+        from sim.envs import compose
+
+        self.rig, self.emu, self.sampling = rig, emulator, sampling
+        self.compose = compose
+        self.eps, self.bound = eps, sampling.max_log_change * c_min
+        self.t_last = None
+        self.timing = {"render_s": 0.0, "emulate_s": 0.0, "compose_s": 0.0}
+        self.renders = 0
+        self.feeds = 0
+
+    def layers(self, t_us):
+        t = time.perf_counter()
+        lay = self.rig.layers(int(t_us))
+        self.timing["render_s"] += time.perf_counter() - t
+        self.renders += 1
+        return lay, np.log(lay.base + self.eps)
+
+    def feed(self, t_us: int, frame: np.ndarray, out: list):
+        if self.t_last is not None and t_us <= self.t_last:
+            return
+        t = time.perf_counter()
+        ev = self.emu.feed(int(t_us), frame)
+        self.timing["emulate_s"] += time.perf_counter() - t
+        self.feeds += 1
+        self.t_last = t_us
+        if len(ev):
+            out.append(ev)
+
+    def interval(self, ta, A, tb, B, out: list):
+        """Frames in (ta, tb]; A, B = (layers, log base) at ta and tb."""
+        (la, loga), (lb, logb) = A, B
+        if tb - ta > self.sampling.min_dt_us:
+            mask = (la.led_id < 0) & (lb.led_id < 0)
+            if mask.any() and np.max(np.abs(logb - loga)[mask]) > self.bound:
+                tm = (ta + tb) // 2
+                M = self.layers(tm)
+                self.interval(ta, A, tm, M, out)
+                self.interval(tm, M, tb, B, out)
+                return
+        t = time.perf_counter()
+        frames = []
+        for ts in switch_times(self.rig, ta, tb - 1):
+            alpha = (ts - ta) / (tb - ta)
+            lay = la if alpha < 0.5 else lb
+            for tf in (ts - 1, ts):  # the old state up to the instant, the new one from it: an exact edge
+                if tf <= ta:
+                    continue
+                a = (tf - ta) / (tb - ta)
+                base = np.exp((1 - a) * loga + a * logb) - self.eps
+                frames.append((tf, self.compose(dataclasses.replace(lay, base=base.astype(np.float32)),
+                                                self.rig.led_state(tf))))
+        frames.append((tb, self.compose(lb, self.rig.led_state(tb))))
+        self.timing["compose_s"] += time.perf_counter() - t
+        for tf, fr in frames:
+            self.feed(tf, fr, out)
+
+
+def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampling: SamplingParams | None = None,
+                   attrs: dict | None = None, overwrite: bool = False, progress=None) -> dict:
+    """Render, emulate and write one episode to ``path``.  Returns statistics (events, timings).
+
+    progress: optional callable ``progress(sim_ms_done, n_new_events)``.
+    """
+    dvs = dvs or DVSParams()
+    sampling = sampling or SamplingParams()
+    cam = rig.camera
+    emu = DVSEmulator(cam.width, cam.height, dvs, seed=seed)
+    rec = _Recorder(rig, emu, sampling, eps=dvs.eps, c_min=min(dvs.c_pos, dvs.c_neg))
+    duration = int(rig.duration_us)
+    meta = {
+        "config": {"rig": rig.config_dict(), "dvs": dataclasses.asdict(dvs), "sampling": dataclasses.asdict(sampling)},
+        "seed": int(seed),
+        "evgrasp_version": evgrasp.__version__,
+        "object": rig.config.object_name,
+        **(attrs or {}),
+    }
+    wall0 = time.perf_counter()
+    with EpisodeWriter(path, width=cam.width, height=cam.height, K=cam.K, attrs=meta, overwrite=overwrite) as w:
+        t_prev = 0
+        prev = rec.layers(0)
+        rec.feed(0, rec.compose(prev[0], rig.led_state(0)), [])  # sets the reference levels
+        pending: list = []
+        next_flush = sampling.flush_ms * 1000
+        while t_prev < duration:
+            t_next = min(t_prev + sampling.max_dt_us, duration)
+            cur = rec.layers(t_next)
+            chunk: list = []
+            rec.interval(t_prev, prev, t_next, cur, chunk)
+            pending.extend(chunk)
+            if t_next >= next_flush or t_next >= duration:
+                ev = concat_events(pending)
+                w.add_events(ev)
+                pending = []
+                next_flush += sampling.flush_ms * 1000
+                if progress is not None:
+                    progress(t_next / 1000.0, len(ev))
+            t_prev, prev = t_next, cur
+        t = time.perf_counter()
+        t_gt = np.arange(0, duration, 1000, dtype=np.int64)
+        gt = rig.ground_truth(t_gt)
+        w.set_steps(rig.steps)
+        w.set_group("gt", {"t_us": t_gt, **gt})
+        w.set_group("scene", {
+            "led_world/good": rig.led_world["good"], "led_world/bad": rig.led_world["bad"],
+            "led_period_us": np.asarray(rig.led_periods_us, dtype=np.int64),
+            "led_phase_us": np.asarray(rig.led_phase_us, dtype=np.int64),
+            "grasps_world": rig.grasps_world, "grasps_good": np.asarray(rig.grasps_good, dtype=bool),
+        })
+        gt_s = time.perf_counter() - t
+        n = w.n_events
+        w.close(duration)
+    wall = time.perf_counter() - wall0
+    return {
+        "path": str(Path(path)), "events": int(n), "sim_s": duration / 1e6, "wall_s": wall, "gt_s": gt_s,
+        "renders": rec.renders, "feeds": rec.feeds, **rec.timing,
+    }
