@@ -1,0 +1,352 @@
+"""The annotation dataset (Section IV-B): grasp rectangles from tracked LEDs, multi-grasps by homography.
+
+Corners are (..., 4, 2) pixels in LED order 1-4 (array index 0-3): grasping
+edges (1,2) and (3,4), auxiliary edges (1,3) and (2,4); see
+:mod:`evgrasp.markers`.
+
+- :func:`grasping_parallelogram` — the grasping parallelogram recomputed from
+  the two grasping-edge centres, their average slope and average length.
+- :func:`parallelogram_to_rectangle` — that parallelogram, then its grasping
+  edges slid along their own lines until (1,2) ⊥ (1,3) (Fig. 13): grasping-edge
+  length and area are kept.  Both edges slide by half the offset each, in
+  opposite directions, so the centre is kept too.
+- :func:`lookup_cycles` — cycle-by-cycle mapping of per-cycle values (tracked
+  LEDs) onto other times (the object-only steps, through the synchronisation).
+- :func:`homographies`, :func:`apply_homography` — eq. (16): p_B = (K H_BA K^-1)
+  p_A; the 3x3 matrix K H K^-1 is estimated directly from the eight tracked LED
+  points (good and bad layouts) with RANSAC (OpenCV).
+- :func:`smooth_tracks` — a particle filter over 2-D point trajectories with
+  a spatial (Gaussian) likelihood, as Section III's spatial evidence (eq. 10);
+  used to smooth propagated multi-grasp corners ("spatial particle filter",
+  Section IV-B).
+- :func:`multi_grasps` — the whole multi-grasp chain.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "grasping_parallelogram", "parallelogram_to_rectangle", "lookup_cycles",
+    "HomographyParams", "homographies", "apply_homography",
+    "SmoothParams", "smooth_tracks", "MultiGraspParams", "multi_grasps",
+    "corner_error_px",
+]
+
+
+def _check_corners(corners) -> np.ndarray:
+    c = np.asarray(corners, dtype=np.float64)
+    if c.ndim < 2 or c.shape[-2:] != (4, 2):
+        raise ValueError(f"corners must be (..., 4, 2) pixels in LED order 1-4, got shape {c.shape}")
+    return c
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / n
+
+
+def grasping_parallelogram(corners) -> np.ndarray:
+    """(..., 4, 2) quadrilateral -> (..., 4, 2) grasping parallelogram (Section IV-B).
+
+    Rebuilt from the centres c12, c34 of the grasping edges (1,2), (3,4), their
+    average direction u (unit vectors 1->2 and 3->4 averaged; 3->4 is flipped
+    first if it points against 1->2, since a slope has no sign) and their average
+    length L: corners c12 -/+ u L/2 and c34 -/+ u L/2.  NaN in, NaN out.
+    """
+    c = _check_corners(corners)
+    d12 = c[..., 1, :] - c[..., 0, :]
+    d34 = c[..., 3, :] - c[..., 2, :]
+    u12, u34 = _unit(d12), _unit(d34)
+    sign = np.where(np.sum(u12 * u34, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    u = _unit(u12 + sign * u34)
+    half = 0.25 * (np.linalg.norm(d12, axis=-1) + np.linalg.norm(d34, axis=-1))[..., None] * u
+    c12 = 0.5 * (c[..., 0, :] + c[..., 1, :])
+    c34 = 0.5 * (c[..., 2, :] + c[..., 3, :])
+    return np.stack([c12 - half, c12 + half, c34 - half, c34 + half], axis=-2)
+
+
+def parallelogram_to_rectangle(corners) -> np.ndarray:
+    """(..., 4, 2) corners in LED order -> (..., 4, 2) rectangle in the same order (Section IV-B, Fig. 13).
+
+    First :func:`grasping_parallelogram`; then both grasping edges are
+    translated along their own lines (by -s/2 and +s/2, s the offset of c34
+    from c12 along the edges) until (1,2) ⊥ (1,3).  Translation along the lines
+    keeps the grasping-edge length L and the distance between the lines, hence
+    the area; the centre is kept.  A rectangle is returned unchanged.
+    """
+    p = grasping_parallelogram(corners)
+    u = _unit(p[..., 1, :] - p[..., 0, :])
+    half = 0.5 * (p[..., 1, :] - p[..., 0, :])
+    c12 = 0.5 * (p[..., 0, :] + p[..., 1, :])
+    c34 = 0.5 * (p[..., 2, :] + p[..., 3, :])
+    m = 0.5 * (c12 + c34)
+    d = c34 - c12
+    v = 0.5 * (d - np.sum(d * u, axis=-1, keepdims=True) * u)  # half the perpendicular offset
+    return np.stack([m - v - half, m - v + half, m + v - half, m + v + half], axis=-2)
+
+
+def lookup_cycles(t_src_us, values, t_query_us, tol_us: int = 500) -> np.ndarray:
+    """Per-cycle values at other times: the nearest source cycle, NaN when none is within ``tol_us``.
+
+    t_src_us: (C,) sorted µs (the 1 ms tracking cycles).  values: (C, ...) float.
+    t_query_us: (Q,) µs.  Returns (Q, ...) float64.  The default tolerance of
+    half a cycle makes this the cycle-by-cycle mapping of Section IV.
+    """
+    t_src = np.asarray(t_src_us, dtype=np.int64)
+    vals = np.asarray(values, dtype=np.float64)
+    tq = np.asarray(t_query_us, dtype=np.int64)
+    if vals.shape[0] != t_src.shape[0]:
+        raise ValueError(f"values has {vals.shape[0]} rows but t_src_us has {t_src.shape[0]}; pass one row per cycle")
+    out = np.full(tq.shape + vals.shape[1:], np.nan)
+    if t_src.size == 0:
+        return out
+    right = np.clip(np.searchsorted(t_src, tq), 0, t_src.size - 1)
+    left = np.clip(right - 1, 0, t_src.size - 1)
+    j = np.where(np.abs(tq - t_src[left]) <= np.abs(t_src[right] - tq), left, right)
+    ok = np.abs(t_src[j] - tq) <= tol_us
+    out[ok] = vals[j[ok]]
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class HomographyParams:
+    """RANSAC homography estimation (cv2.findHomography).
+
+    ransac_px: reprojection threshold; the tracked LEDs are ~1 px accurate, so
+    3 px accepts good points and rejects a marker locked on a reflection.
+    min_points: 4 is the minimum for a homography (eq. 16).
+    """
+
+    ransac_px: float = 3.0
+    min_points: int = 4
+    max_iters: int = 2000
+    confidence: float = 0.995
+
+    def __post_init__(self):
+        if self.ransac_px <= 0:
+            raise ValueError(f"ransac_px must be positive pixels, got {self.ransac_px}")
+        if self.min_points < 4:
+            raise ValueError(f"min_points must be at least 4 (a homography needs 4 points), got {self.min_points}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
+
+
+def homographies(src_pts, dst_pts, params: HomographyParams = HomographyParams()) -> np.ndarray:
+    """Homographies mapping ``src_pts`` onto each row of ``dst_pts`` (eq. 16), RANSAC.
+
+    src_pts: (P, 2) pixels (the first frame's points).  dst_pts: (C, P, 2) or
+    (P, 2), NaN where a point is missing.  Returns (C, 3, 3) (or (3, 3)),
+    normalised so H[2, 2] = 1, NaN where fewer than ``min_points`` pairs are
+    finite or the estimation fails.
+    """
+    src = np.asarray(src_pts, dtype=np.float64)
+    dst = np.asarray(dst_pts, dtype=np.float64)
+    single = dst.ndim == 2
+    if single:
+        dst = dst[None]
+    if src.ndim != 2 or src.shape[1] != 2 or dst.shape[1:] != src.shape:
+        raise ValueError(f"src_pts must be (P, 2) and dst_pts (C, P, 2); got {src.shape} and {dst.shape}")
+    out = np.full((dst.shape[0], 3, 3), np.nan)
+    ok_src = np.all(np.isfinite(src), axis=-1)
+    for k in range(dst.shape[0]):
+        ok = ok_src & np.all(np.isfinite(dst[k]), axis=-1)
+        if ok.sum() < params.min_points:
+            continue
+        H, _ = cv2.findHomography(src[ok], dst[k, ok], cv2.RANSAC, params.ransac_px,
+                                  maxIters=params.max_iters, confidence=params.confidence)
+        if H is not None and np.all(np.isfinite(H)) and abs(H[2, 2]) > 1e-12:
+            out[k] = H / H[2, 2]
+    return out[0] if single else out
+
+
+def apply_homography(H, pts) -> np.ndarray:
+    """Map points through homographies.
+
+    H: (3, 3) or (C, 3, 3); pts: (..., 2) pixels, the same points for every H.
+    Returns (..., 2) or (C, ..., 2); NaN where H is NaN.
+    """
+    H = np.asarray(H, dtype=np.float64)
+    p = np.asarray(pts, dtype=np.float64)
+    ph = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1)
+    flat = ph.reshape(-1, 3)
+    if H.ndim == 2:
+        q = (flat @ H.T).reshape(ph.shape)
+    else:
+        q = np.einsum("cij,nj->cni", H, flat).reshape((H.shape[0],) + ph.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return q[..., :2] / q[..., 2:3]
+
+
+@dataclasses.dataclass(frozen=True)
+class SmoothParams:
+    """Particle filter over point trajectories, one filter per point, constant-velocity particles.
+
+    Per cycle (1 ms): velocity random walk ``sigma_accel_px`` px/ms per cycle,
+    position += velocity; weight by the spatial likelihood N(z | x, sigma_obs_px²)
+    (eq. 10's Gaussian); resample (systematic) when N_eff < ``resample_eff``·N
+    (eq. 11); the estimate is the weighted mean.  Defaults: image motion stays
+    under 1 px/ms (Section III-C) and changes slowly over the motion period, so
+    0.05 px/ms per cycle of acceleration; sigma_obs_px 1 px is the tracked-LED
+    accuracy.
+    """
+
+    n_particles: int = 300
+    sigma_obs_px: float = 1.0
+    sigma_accel_px: float = 0.05
+    init_pos_px: float = 1.0
+    init_vel_px: float = 0.5
+    resample_eff: float = 0.5
+
+    def __post_init__(self):
+        if self.n_particles < 2:
+            raise ValueError(f"n_particles must be at least 2, got {self.n_particles}")
+        if min(self.sigma_obs_px, self.init_pos_px) <= 0 or min(self.sigma_accel_px, self.init_vel_px) < 0:
+            raise ValueError("sigma_obs_px and init_pos_px must be positive, sigma_accel_px and init_vel_px >= 0")
+        if not 0 < self.resample_eff <= 1:
+            raise ValueError(f"resample_eff must be in (0, 1], got {self.resample_eff}")
+
+
+def smooth_tracks(xy, params: SmoothParams = SmoothParams(), seed=0, two_pass: bool = True) -> np.ndarray:
+    """Particle-filter smoothing of point trajectories.
+
+    xy: (C, P, 2) pixels, one row per 1 ms cycle, NaN where unobserved (the
+    filter then only predicts).  Returns (C, P, 2).  ``two_pass`` (offline
+    use, the default): a forward and a time-reversed filter, combined per cycle
+    by the inverse variances of their particle clouds (two-filter smoothing), so
+    the first frame — the reference of every homography — is as well estimated
+    as the others.  ``two_pass=False``: the causal filter alone, NaN until a
+    point's first observation.  ``seed``: int or numpy Generator.
+    """
+    z = np.asarray(xy, dtype=np.float64)
+    if z.ndim != 3 or z.shape[-1] != 2:
+        raise ValueError(f"xy must be (cycles, points, 2), got shape {z.shape}")
+    rng = np.random.default_rng(seed)
+    m_f, v_f = _particle_filter(z, params, rng)
+    if not two_pass:
+        return m_f
+    m_b, v_b = _particle_filter(z[::-1], params, rng)
+    m_b, v_b = m_b[::-1], v_b[::-1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w_f = np.where(np.isfinite(m_f[..., 0]), 1.0 / np.maximum(v_f, 1e-12), 0.0)
+        w_b = np.where(np.isfinite(m_b[..., 0]), 1.0 / np.maximum(v_b, 1e-12), 0.0)
+        out = (np.nan_to_num(m_f) * w_f[..., None] + np.nan_to_num(m_b) * w_b[..., None]) / (w_f + w_b)[..., None]
+    return out
+
+
+def _particle_filter(z: np.ndarray, params: SmoothParams, rng: np.random.Generator):
+    """One causal pass: (C, P, 2) observations -> mean (C, P, 2), cloud variance (C, P) px²."""
+    C, P, _ = z.shape
+    N = params.n_particles
+    out = np.full_like(z, np.nan)
+    var = np.full(z.shape[:2], np.nan)
+    pos = np.zeros((P, N, 2))
+    vel = np.zeros((P, N, 2))
+    logw = np.full((P, N), -np.log(N))
+    started = np.zeros(P, dtype=bool)
+    inv2s2 = 0.5 / params.sigma_obs_px ** 2
+    for k in range(C):
+        obs = np.all(np.isfinite(z[k]), axis=-1)
+        new = obs & ~started
+        if new.any():
+            n = int(new.sum())
+            pos[new] = z[k, new][:, None, :] + rng.normal(0.0, params.init_pos_px, (n, N, 2))
+            vel[new] = rng.normal(0.0, params.init_vel_px, (n, N, 2))
+            logw[new] = -np.log(N)
+            started |= new
+        if not started.any():
+            continue
+        # predict (points that just started keep their initial cloud)
+        mv = started & ~new
+        vel[mv] += rng.normal(0.0, params.sigma_accel_px, (int(mv.sum()), N, 2))
+        pos[mv] += vel[mv]
+        upd = obs & started
+        if upd.any():
+            d2 = np.sum((pos[upd] - z[k, upd][:, None, :]) ** 2, axis=-1)
+            lw = logw[upd] - inv2s2 * d2
+            lw -= lw.max(axis=1, keepdims=True)
+            lw -= np.log(np.exp(lw).sum(axis=1, keepdims=True))
+            logw[upd] = lw
+        w = np.exp(logw[started])
+        mean = np.einsum("pn,pnd->pd", w, pos[started])
+        out[k, started] = mean
+        var[k, started] = 0.5 * np.einsum("pn,pn->p", w, np.sum((pos[started] - mean[:, None]) ** 2, axis=-1))
+        # conditional resampling (eq. 11), systematic, all degenerate points at once
+        rs = np.flatnonzero(started)[1.0 / np.sum(w ** 2, axis=1) < params.resample_eff * N]
+        if rs.size:
+            wr = np.exp(logw[rs])
+            cdf = np.cumsum(wr, axis=1)
+            cdf /= cdf[:, -1:]
+            rows = np.arange(rs.size)[:, None]
+            u = (rng.random((rs.size, 1)) + np.arange(N)) / N
+            sel = np.searchsorted((cdf + rows).ravel(), (u + rows).ravel()).reshape(rs.size, N)
+            sel = np.minimum(sel - rows * N, N - 1)
+            pos[rs] = pos[rs[:, None], sel]
+            vel[rs] = vel[rs[:, None], sel]
+            logw[rs] = -np.log(N)
+    return out, var
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiGraspParams:
+    """Multi-grasp propagation (Section IV-B).
+
+    smooth_leds: particle-filter smoothing of the tracked LED trajectories before
+    the homographies (two-pass, :func:`smooth_tracks`); it matters most at the
+    first frame, whose LED noise would otherwise bias every propagated frame.
+    smooth_grasps: optional smoothing of the propagated corners as well.
+    None disables either.
+    """
+
+    homography: HomographyParams = HomographyParams()
+    smooth_leds: SmoothParams | None = SmoothParams()
+    smooth_grasps: SmoothParams | None = None
+
+
+def multi_grasps(led_xy, first_grasps, params: MultiGraspParams = MultiGraspParams(), seed=0,
+                 first_index: int | None = None) -> np.ndarray:
+    """Multi-grasp annotations propagated from the first frame by homography (eq. 16).
+
+    led_xy: (C, P, 2) tracked LED points on one time base (P = 8: good and bad
+    layouts), one row per 1 ms cycle, NaN where missing.  first_grasps: (G, 4, 2)
+    grasp corners in the first frame (the manual annotation's role).
+    first_index: the cycle the grasps belong to; default the first cycle with
+    at least ``min_points`` finite LED points.  Returns (C, G, 4, 2) quadrilaterals
+    (not reshaped; apply :func:`parallelogram_to_rectangle` for rectangles).
+    """
+    pts = np.asarray(led_xy, dtype=np.float64)
+    g = _check_corners(first_grasps)
+    if pts.ndim != 3 or pts.shape[-1] != 2:
+        raise ValueError(f"led_xy must be (cycles, points, 2), got shape {pts.shape}")
+    C = pts.shape[0]
+    out = np.full((C,) + g.shape, np.nan)
+    if C == 0 or g.shape[0] == 0:
+        return out
+    rng = np.random.default_rng(seed)
+    if params.smooth_leds is not None:
+        finite = np.all(np.isfinite(pts), axis=-1)
+        sm = smooth_tracks(pts, params.smooth_leds, rng)
+        # keep points missing only where a marker was never observed at all
+        pts = np.where(np.any(finite, axis=0)[None, :, None], sm, np.nan)
+    if first_index is None:
+        n_ok = np.sum(np.all(np.isfinite(pts), axis=-1), axis=-1)
+        cand = np.flatnonzero(n_ok >= params.homography.min_points)
+        if cand.size == 0:
+            return out
+        first_index = int(cand[0])
+    H = homographies(pts[first_index], pts, params.homography)
+    H[first_index] = np.eye(3)
+    out = apply_homography(H, g)
+    if params.smooth_grasps is not None:
+        out = smooth_tracks(out.reshape(C, -1, 2), params.smooth_grasps, rng).reshape(out.shape)
+    return out
+
+
+def corner_error_px(a, b) -> np.ndarray:
+    """Mean corner distance between two (..., 4, 2) corner arrays in LED order -> (...,) pixels (NaN propagates)."""
+    a = _check_corners(a)
+    b = _check_corners(b)
+    return np.mean(np.linalg.norm(a - b, axis=-1), axis=-1)

@@ -1,0 +1,202 @@
+"""Tests for evgrasp.annotate: reshaping geometry, homography, cycle mapping, smoothing, multi-grasp."""
+import numpy as np
+import pytest
+import shapely
+
+import evgrasp.annotate as ann
+from evgrasp.annotate import (
+    HomographyParams, MultiGraspParams, SmoothParams, apply_homography, corner_error_px, grasping_parallelogram,
+    homographies, lookup_cycles, multi_grasps, parallelogram_to_rectangle, smooth_tracks,
+)
+from evgrasp.markers import POLYGON_ORDER, grasp_to_corners
+
+
+def test_all_names_exist():
+    for name in ann.__all__:
+        assert hasattr(ann, name), name
+
+
+def _cross(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _random_parallelograms(rng, n):
+    p1 = rng.uniform(20, 200, (n, 2))
+    a = rng.uniform(-40, 40, (n, 2))   # grasping edge 1->2
+    b = rng.uniform(-40, 40, (n, 2))   # auxiliary edge 1->3
+    return np.stack([p1, p1 + a, p1 + b, p1 + a + b], axis=1)
+
+
+def _area(c):
+    return shapely.Polygon(c[list(POLYGON_ORDER)]).area
+
+
+def test_reshape_keeps_length_area_and_gives_right_angles():
+    rng = np.random.default_rng(1)
+    pg = _random_parallelograms(rng, 200)
+    keep = np.abs(_cross(pg[:, 1] - pg[:, 0], pg[:, 2] - pg[:, 0])) > 50  # skip near-degenerate ones
+    pg = pg[keep]
+    r = parallelogram_to_rectangle(pg)
+    for p, q in zip(pg, r):
+        L = np.linalg.norm(p[1] - p[0])
+        assert np.linalg.norm(q[1] - q[0]) == pytest.approx(L, rel=1e-9)
+        assert np.linalg.norm(q[3] - q[2]) == pytest.approx(L, rel=1e-9)
+        assert _area(q) == pytest.approx(_area(p), rel=1e-9)
+        assert shapely.Polygon(q[list(POLYGON_ORDER)]).is_valid
+        for i, j, k in ((0, 1, 2), (1, 0, 3), (2, 3, 0), (3, 2, 1)):  # right angle at every corner
+            e1, e2 = q[j] - q[i], q[k] - q[i]
+            assert abs(np.dot(e1, e2)) < 1e-9 * np.linalg.norm(e1) * np.linalg.norm(e2)
+        # the grasping edges stay on their own lines (translation along them)
+        d = p[1] - p[0]
+        for a, b in ((q[0], p[0]), (q[1], p[0]), (q[2], p[2]), (q[3], p[2])):
+            assert abs(_cross(a - b, d)) < 1e-7 * np.linalg.norm(d) * 100
+
+
+def test_identity_on_rectangles():
+    rng = np.random.default_rng(2)
+    g = np.column_stack([rng.uniform(50, 150, (50, 2)), rng.uniform(5, 60, (50, 2)), rng.uniform(0, 180, 50)])
+    rect = grasp_to_corners(g)
+    np.testing.assert_allclose(parallelogram_to_rectangle(rect), rect, atol=1e-9)
+
+
+def test_hand_worked_parallelogram():
+    # grasping edges x=0 and x=5 of length 10, the second shifted up by 2: the rectangle is shifted by 1 each way
+    pg = np.array([[0, 0], [0, 10], [5, 2], [5, 12.0]])
+    want = np.array([[0, 1], [0, 11], [5, 1], [5, 11.0]])
+    np.testing.assert_allclose(parallelogram_to_rectangle(pg), want, atol=1e-12)
+
+
+def test_vectorised_over_leading_dims_and_nan():
+    rng = np.random.default_rng(3)
+    pg = _random_parallelograms(rng, 35).reshape(5, 7, 4, 2)
+    pg[1, 2, 3, 0] = np.nan
+    r = parallelogram_to_rectangle(pg)
+    assert r.shape == pg.shape
+    for i in range(5):
+        for j in range(7):
+            np.testing.assert_allclose(r[i, j], parallelogram_to_rectangle(pg[i, j]), atol=1e-12)
+    assert np.isnan(r[1, 2]).all() and np.isfinite(r[0]).all()
+
+
+def test_grasping_parallelogram_of_a_quadrilateral():
+    # a general quadrilateral: the parallelogram keeps the edge centres, averages lengths and directions
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        q = _random_parallelograms(rng, 1)[0] + rng.normal(0, 3, (4, 2))
+        d12, d34 = q[1] - q[0], q[3] - q[2]
+        if np.dot(d12, d34) <= 0 or min(np.linalg.norm(d12), np.linalg.norm(d34)) < 5:
+            continue
+        p = grasping_parallelogram(q)
+        np.testing.assert_allclose(p[0] + p[1], q[0] + q[1], atol=1e-9)
+        np.testing.assert_allclose(p[2] + p[3], q[2] + q[3], atol=1e-9)
+        L = 0.5 * (np.linalg.norm(d12) + np.linalg.norm(d34))
+        assert np.linalg.norm(p[1] - p[0]) == pytest.approx(L)
+        ang = lambda v: np.arctan2(v[1], v[0])
+        mean_ang = ang(d12) + 0.5 * np.angle(np.exp(1j * (ang(d34) - ang(d12))))  # bisector of the two directions
+        e = p[1] - p[0]
+        np.testing.assert_allclose(e / np.linalg.norm(e), [np.cos(mean_ang), np.sin(mean_ang)], atol=1e-9)
+        np.testing.assert_allclose(p[3] - p[2], p[1] - p[0], atol=1e-9)
+
+
+def test_bad_shape_raises():
+    with pytest.raises(ValueError, match="4, 2"):
+        parallelogram_to_rectangle(np.zeros((3, 2)))
+
+
+def _rand_homography(rng):
+    H = np.eye(3) + np.array([[0.05, 0.1, 8], [-0.08, 0.03, -5], [2e-4, -1e-4, 0]]) * rng.uniform(-1, 1, (3, 3))
+    return H / H[2, 2]
+
+
+def _two_layouts(rng):
+    # eight LED points as in the episodes: a good and a bad rectangle side by side on the table plane
+    g = [[rng.uniform(80, 110), rng.uniform(70, 110), 60, 40, rng.uniform(0, 180)],
+         [rng.uniform(130, 160), rng.uniform(70, 110), 60, 40, rng.uniform(0, 180)]]
+    return grasp_to_corners(np.array(g)).reshape(8, 2)
+
+
+def test_homography_recovers_known_warp_with_noise_and_outliers():
+    import cv2
+    rng = np.random.default_rng(5)
+    err, err_lsq = [], []
+    for _ in range(20):
+        H = _rand_homography(rng)
+        src = _two_layouts(rng)
+        dst = apply_homography(H, src) + rng.normal(0, 0.3, (8, 2))
+        dst[rng.integers(8)] += rng.choice([-1, 1], 2) * rng.uniform(10, 30, 2)  # one marker on a reflection
+        probe = src.mean(0) + rng.uniform(-25, 25, (20, 2))
+        truth = apply_homography(H, probe)
+        Hest = homographies(src, dst, HomographyParams(ransac_px=2.0))
+        err.append(np.linalg.norm(apply_homography(Hest, probe) - truth, axis=-1).max())
+        H0, _ = cv2.findHomography(src, dst, 0)  # plain least squares, for contrast
+        err_lsq.append(np.linalg.norm(apply_homography(H0, probe) - truth, axis=-1).max())
+    err = np.array(err)
+    # 8 points leave RANSAC little redundancy: allow one trial in 20 where the outlier is absorbed
+    assert np.sum(err < 1.0) >= 19 and np.median(err) < 0.6
+    assert np.median(err_lsq) > 3.0
+
+
+def test_homography_batched_and_missing_points():
+    rng = np.random.default_rng(6)
+    src = rng.uniform(20, 220, (8, 2))
+    Hs = np.stack([_rand_homography(rng) for _ in range(4)])
+    dst = apply_homography(Hs, src)
+    assert dst.shape == (4, 8, 2)
+    dst[1, :5] = np.nan          # 3 points left: no homography
+    dst[2, :4] = np.nan          # 4 exact points left: still determined
+    H = homographies(src, dst)
+    assert np.isnan(H[1]).all()
+    for k in (0, 2, 3):
+        np.testing.assert_allclose(apply_homography(H[k], src), apply_homography(Hs[k], src), atol=1e-4)
+
+
+def test_lookup_cycles_nearest_within_tolerance():
+    t = np.array([0, 1000, 2000, 3000])
+    v = np.arange(4.0)[:, None] * np.array([1.0, 10.0])
+    got = lookup_cycles(t, v, [-400, 499, 501, 2999, 3400, 3600, -600])
+    want = np.array([[0, 0], [0, 0], [1, 10], [3, 30], [3, 30], [np.nan, np.nan], [np.nan, np.nan]])
+    np.testing.assert_array_equal(got, want)
+    assert lookup_cycles([], np.zeros((0, 2)), [5]).shape == (1, 2)
+
+
+def test_smoothing_reduces_noise_and_bridges_gaps():
+    rng = np.random.default_rng(7)
+    t = np.arange(3000.0)
+    true = np.stack([120 + 30 * np.sin(t / 400), 90 + 20 * np.cos(t / 300)], -1)[:, None, :].repeat(4, 1)
+    z = true + rng.normal(0, 1.0, true.shape)
+    z[1000:1030, 2] = np.nan
+    s = smooth_tracks(z, SmoothParams(), seed=0)
+    assert np.isfinite(s).all()
+    raw = np.sqrt(np.nanmean((z[200:] - true[200:]) ** 2))
+    sm = np.sqrt(np.mean((s[200:] - true[200:]) ** 2))
+    assert sm < 0.7 * raw
+    assert np.abs(s[1000:1030, 2] - true[1000:1030, 2]).max() < 3.0
+    np.testing.assert_array_equal(s, smooth_tracks(z, SmoothParams(), seed=0))  # seeded
+
+
+def test_multi_grasps_follow_a_moving_plane():
+    rng = np.random.default_rng(8)
+    C = 400
+    # a plane seen from a slowly rotating and translating view: H(t) maps the first frame onto frame t
+    Hs = np.stack([np.array([[np.cos(a), -np.sin(a), 10 * a], [np.sin(a), np.cos(a), -20 * a], [3e-4 * a, 0, 1]])
+                   for a in np.linspace(0, 0.3, C)])
+    leds0 = _two_layouts(rng)
+    leds = apply_homography(Hs, leds0) + rng.normal(0, 0.5, (C, 8, 2))
+    leds[::7, 3] = np.nan
+    g0 = grasp_to_corners(np.array([[100, 90, 30, 15, 20.0], [140, 70, 25, 12, 110.0]]))
+    truth = apply_homography(Hs, g0)
+    med = {}
+    for name, p in (("raw", MultiGraspParams(smooth_leds=None)), ("smoothed", MultiGraspParams())):
+        got = multi_grasps(leds, g0, p, seed=0, first_index=0)
+        assert got.shape == (C, 2, 4, 2)
+        err = corner_error_px(got, truth)
+        assert err.max() < 3.0
+        med[name] = np.median(err)
+    # smoothing the LED trajectories must help clearly against the 0.5 px tracking noise
+    assert med["smoothed"] < 0.6 * med["raw"] and med["smoothed"] < 0.5
+
+
+def test_corner_error():
+    a = np.zeros((4, 2))
+    b = a + np.array([3.0, 4.0])
+    assert corner_error_px(a, b) == pytest.approx(5.0)
