@@ -1,0 +1,179 @@
+"""Reading an assembled dataset folder for the detector (layout of ``evgrasp.dataset``, docs/format.md).
+
+DIR/dataset.h5: /frames/merged (N, H, W, 3) uint8 [Frequency, SAE, LIF]; /frames/{t0_us,t1_us,episode,object,
+lighting}; /objects, /episodes (str); /grasps/<source>/{good,bad} (N, 4, 2), /grasps/<source>/multi (N, G, 4, 2)
+NaN-padded with /grasps/<source>/multi_good (N, G).  DIR/splits.json: fold i of a split = its test frames.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import torch
+
+from evgrasp.markers import corners_to_grasp
+
+from .box_utils import grasps_to_targets
+
+__all__ = ["SPLITS", "SOURCES", "DatasetInfo", "read_info", "split_indices", "positive_corners",
+           "read_positives", "read_frames", "augment", "frame_to_tensor", "GraspFrames", "collate"]
+
+SPLITS = ("image_wise", "object_wise")
+SOURCES = ("tracked", "gt")
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """Per-frame metadata of a dataset folder; arrays (N,)."""
+    path: Path
+    n_frames: int
+    height: int
+    width: int
+    lighting: np.ndarray  # uint8, 1 bright, 0 dark
+    object_id: np.ndarray  # int32 index into objects
+    episode_id: np.ndarray
+    objects: tuple
+    sources: tuple
+
+
+def _h5(path) -> Path:
+    p = Path(path)
+    return p / "dataset.h5" if p.is_dir() else p
+
+
+def read_info(dataset_dir) -> DatasetInfo:
+    """Metadata of DIR/dataset.h5; raises ValueError when the folder is not an assembled dataset."""
+    p = _h5(dataset_dir)
+    if not p.exists():
+        raise ValueError(f"{p} not found; pass a dataset folder written by evgrasp.dataset")
+    with h5py.File(p, "r") as f:
+        n, h, w, _ = f["frames/merged"].shape
+        objs = tuple(o.decode() if isinstance(o, bytes) else str(o) for o in f["objects"][()]) \
+            if "objects" in f else ()
+        srcs = tuple(s for s in SOURCES if f"grasps/{s}" in f)
+        return DatasetInfo(p.parent, int(n), int(h), int(w), f["frames/lighting"][()].astype(np.uint8),
+                           f["frames/object"][()].astype(np.int32), f["frames/episode"][()].astype(np.int32),
+                           objs, srcs)
+
+
+def split_indices(dataset_dir, split: str = "image_wise", fold: int = 0):
+    """(train, test) sorted frame indices of fold ``fold`` of ``split`` from DIR/splits.json."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    p = Path(dataset_dir) / "splits.json"
+    if not p.exists():
+        raise ValueError(f"{p} not found; the dataset folder needs its splits.json")
+    folds = json.loads(p.read_text())[split]["folds"]
+    if not 0 <= fold < len(folds):
+        raise ValueError(f"fold {fold} out of range: {split} has {len(folds)} folds")
+    n = read_info(dataset_dir).n_frames
+    test = np.unique(np.asarray(folds[fold], dtype=np.int64))
+    mask = np.ones(n, bool)
+    mask[test] = False
+    return np.flatnonzero(mask), test
+
+
+def positive_corners(good, multi, multi_good) -> np.ndarray:
+    """Good grasps of one frame: (G, 4, 2) = multi[multi_good] + the single good one, NaN rows dropped."""
+    parts = [np.asarray(multi, np.float64)[np.asarray(multi_good, bool)].reshape(-1, 4, 2),
+             np.asarray(good, np.float64).reshape(-1, 4, 2)]
+    c = np.concatenate(parts, axis=0)
+    return c[np.all(np.isfinite(c), axis=(1, 2))]
+
+
+def read_positives(dataset_dir, indices, source: str = "tracked") -> list:
+    """List of (G_i, 4, 2) float64 good-grasp corners (pixels) for the frames ``indices``."""
+    if source not in SOURCES:
+        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    idx = np.asarray(indices, dtype=np.int64)
+    with h5py.File(_h5(dataset_dir), "r") as f:
+        g = f[f"grasps/{source}"]
+        good, multi, mg = g["good"][()], g["multi"][()], g["multi_good"][()]
+    return [positive_corners(good[i], multi[i], mg[i]) for i in idx]
+
+
+def read_frames(dataset_dir, indices) -> np.ndarray:
+    """(K, H, W, 3) uint8 merged frames for ``indices`` (any order)."""
+    idx = np.asarray(indices, dtype=np.int64)
+    order = np.argsort(idx)
+    with h5py.File(_h5(dataset_dir), "r") as f:
+        d = f["frames/merged"]
+        out = np.empty((len(idx),) + d.shape[1:], np.uint8)
+        # One bulk read over the covering range is far faster than fancy indexing on chunked data.
+        for s in range(0, len(idx), 512):
+            sel = idx[order[s:s + 512]]
+            block = d[int(sel[0]):int(sel[-1]) + 1]
+            out[order[s:s + 512]] = block[sel - sel[0]]
+    return out
+
+
+def augment(frame: np.ndarray, corners: np.ndarray, rng: np.random.Generator, max_rot_deg: float = 180.0,
+            max_shift: float = 0.1, flip: bool = True):
+    """Random flips, rotation about the centre and shift; the grasps move with the image.
+
+    frame (H, W, 3) uint8, corners (G, 4, 2) pixels -> (frame', corners') with grasps whose centre left
+    the image dropped.  Pure: inputs are not modified.
+    """
+    h, w = frame.shape[:2]
+    a = np.eye(3)
+    if flip and rng.random() < 0.5:
+        a = np.array([[-1, 0, w - 1], [0, 1, 0], [0, 0, 1.0]]) @ a
+    if flip and rng.random() < 0.5:
+        a = np.array([[1, 0, 0], [0, -1, h - 1], [0, 0, 1.0]]) @ a
+    ang = rng.uniform(-max_rot_deg, max_rot_deg)
+    r = np.vstack([cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), ang, 1.0), [0, 0, 1]])
+    t = np.array([[1, 0, rng.uniform(-max_shift, max_shift) * w], [0, 1, rng.uniform(-max_shift, max_shift) * h],
+                  [0, 0, 1.0]])
+    a = t @ r @ a
+    out = cv2.warpAffine(frame, a[:2], (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
+    c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+    c2 = c @ a[:2, :2].T + a[:2, 2]
+    ctr = c2.mean(axis=1)
+    keep = (ctr[:, 0] >= 0) & (ctr[:, 0] <= w - 1) & (ctr[:, 1] >= 0) & (ctr[:, 1] <= h - 1)
+    return out, c2[keep]
+
+
+def frame_to_tensor(frames: np.ndarray, input_hw) -> torch.Tensor:
+    """(H, W, 3) or (B, H, W, 3) uint8 -> (B, 3, h, w) float32 in about [-2, 2] at the network input size."""
+    x = np.asarray(frames)
+    if x.ndim == 3:
+        x = x[None]
+    t = torch.from_numpy(np.ascontiguousarray(x)).permute(0, 3, 1, 2).float().div_(255.0)
+    if tuple(t.shape[-2:]) != tuple(input_hw):
+        t = torch.nn.functional.interpolate(t, size=tuple(input_hw), mode="bilinear", align_corners=False)
+    return t.sub_(0.5).div_(0.25)
+
+
+class GraspFrames(torch.utils.data.Dataset):
+    """Frames + good grasps of a dataset folder, held in memory.
+
+    item -> (image (3, h, w) float32, boxes (G, 4) float32 normalised point form, labels (G,) int64),
+    after the ground-truth preprocessing of Section V-A.  ``rng``: a numpy Generator turns augmentation on.
+    """
+
+    def __init__(self, dataset_dir, indices, input_hw, num_bins: int = 19, source: str = "tracked",
+                 rng: np.random.Generator | None = None, max_rot_deg: float = 180.0):
+        self.indices = np.asarray(indices, dtype=np.int64)
+        self.frames = read_frames(dataset_dir, self.indices)
+        self.corners = read_positives(dataset_dir, self.indices, source)
+        self.input_hw, self.num_bins, self.rng, self.max_rot_deg = tuple(input_hw), num_bins, rng, max_rot_deg
+
+    def __len__(self):
+        return len(self.indices)
+
+    def __getitem__(self, i):
+        frame, corners = self.frames[i], self.corners[i]
+        if self.rng is not None:
+            frame, corners = augment(frame, corners, self.rng, self.max_rot_deg)
+        h, w = frame.shape[:2]
+        boxes, labels = grasps_to_targets(corners_to_grasp(corners).reshape(-1, 5), w, h, self.num_bins)
+        return frame_to_tensor(frame, self.input_hw)[0], torch.from_numpy(boxes), torch.from_numpy(labels)
+
+
+def collate(batch):
+    """-> (images (B, 3, h, w), [boxes_i], [labels_i])."""
+    return torch.stack([b[0] for b in batch]), [b[1] for b in batch], [b[2] for b in batch]
