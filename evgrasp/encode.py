@@ -1,0 +1,327 @@
+"""Event-to-frame encodings of the base dataset (Section IV-A): Frequency, SAE, LIF and merged.
+
+Every function takes any structured event array with integer fields ``t``
+(microseconds), ``x``, ``y`` and ``p`` (:data:`evgrasp.events.EVENT_DTYPE`, a
+tonic or DSEC array, ...) and encodes the half-open window
+``[t0_us, t1_us)`` into a ``uint8`` image of shape ``(height, width)``; events
+outside the window are ignored, the input is never modified, and polarity is
+ignored (the paper counts ON and OFF alike).  Sorted input is sliced with
+``searchsorted``; unsorted input is accepted (its in-window events are sorted
+by time, stably, into a copy).
+
+- Frequency, eq. (2): ``σ(n) = 255·2·(1/(1+e^(−n)) − 0.5)`` with ``n`` the
+  event count at the pixel.
+- SAE, eq. (3): ``255·(t_p − t0)/T`` with ``t_p`` the latest event time at the
+  pixel and ``T = t1 − t0``; 0 where the pixel has no event (an event exactly
+  at ``t0`` also maps to 0).
+- LIF: one leaky integrate-and-fire neuron per pixel (see :class:`LIFParams`);
+  the firing count ``n`` is mapped with eq. (2).
+- merged: ``[R, G, B] = [Frequency, SAE, LIF]`` (Section V-A), ``(H, W, 3)``.
+
+Rounding: every value is rounded half up, ``floor(v + 0.5)`` (SAE in exact
+integer arithmetic), so eq. (2) gives 0, 118, 194, 231, 246, 252, 254 for
+n = 0..6 and 255 for n >= 7.
+
+The per-event loops are numba kernels (``cache=True``), one pass per window
+over the window's events; :func:`encode_windows` encodes many windows of a
+long sorted stream in one call (the dataset builder's path).  Throughput:
+``python -m evgrasp.bench.encode``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numba
+import numpy as np
+
+__all__ = [
+    "LIFParams", "EncodeParams", "ENCODINGS", "FREQUENCY_LUT",
+    "frequency", "sae", "lif", "merged",
+    "window_starts", "encode_windows", "merged_windows", "encode_range",
+]
+
+ENCODINGS = ("frequency", "sae", "lif", "merged")
+_CHANNEL = {"frequency": 0, "sae": 1, "lif": 2}  # position in the merged [R, G, B] image
+
+
+def _sigma_lut() -> np.ndarray:
+    """Eq. (2) for n = 0..255, rounded half up; counts above 255 use the last entry (255)."""
+    n = np.arange(256, dtype=np.float64)
+    v = 255.0 * 2.0 * (1.0 / (1.0 + np.exp(-n)) - 0.5)
+    return np.floor(v + 0.5).astype(np.uint8)
+
+
+FREQUENCY_LUT = _sigma_lut()
+FREQUENCY_LUT.setflags(write=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class LIFParams:
+    """Per-pixel leaky integrate-and-fire neuron (Section IV-A, "LIF").
+
+    Each event at the pixel (either polarity) adds ``step`` to its membrane
+    potential ``v``; between events ``v`` decays exponentially with time
+    constant ``tau_us`` (``v ← v·exp(−Δt/tau_us)``: a fixed decay rate
+    ``1/tau_us``); when ``v`` exceeds ``threshold`` (strictly) the pixel fires
+    once and ``v`` resets to 0.  Every window starts from ``v = 0`` and a zero
+    firing count, so a frame depends only on its own window's events.
+
+    Defaults (``step=1, threshold=1.5, tau_us=5000``): a pixel fires when two
+    events arrive within ``tau_us·ln 2 ≈ 3.5 ms`` of each other, which an edge
+    crossing a pixel does (a burst of events within a few ms) and isolated
+    sensor noise does not; a 20 ms window of a moving edge thus keeps the
+    edges, drops the noise, and counts 1-3 firings per edge pixel (eq. (2):
+    118-231), not saturated like the Frequency channel.
+    """
+
+    step: float = 1.0
+    threshold: float = 1.5
+    tau_us: float = 5000.0
+
+    def __post_init__(self):
+        for name in ("step", "threshold", "tau_us"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"LIFParams.{name} must be a finite positive number, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EncodeParams:
+    """Frame windows over a time range (Section IV-A: 20 ms windows, sliding by 20 ms).
+
+    ``stride_ms < window_ms`` gives overlapping windows, ``>`` leaves gaps.
+    Both are rounded to whole microseconds.
+    """
+
+    window_ms: float = 20.0
+    stride_ms: float = 20.0
+    lif: LIFParams = dataclasses.field(default_factory=LIFParams)
+
+    def __post_init__(self):
+        for name in ("window_ms", "stride_ms"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and round(v * 1000) >= 1):
+                raise ValueError(f"EncodeParams.{name} must be at least 0.001 ms (1 µs), got {v!r}")
+        if not isinstance(self.lif, LIFParams):
+            raise ValueError(f"EncodeParams.lif must be an evgrasp.encode.LIFParams, got {type(self.lif).__name__}")
+
+    @property
+    def window_us(self) -> int:
+        return int(round(self.window_ms * 1000))
+
+    @property
+    def stride_us(self) -> int:
+        return int(round(self.stride_ms * 1000))
+
+
+# ----------------------------------------------------------------------------- kernels
+
+@numba.njit(cache=True, nogil=True)
+def _is_sorted(t) -> bool:
+    for i in range(1, t.shape[0]):
+        if t[i] < t[i - 1]:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _encode_kernel(t, x, y, i0s, i1s, t0s, dur_us, lut, step, threshold, inv_tau, c_f, c_s, c_l, out):
+    """Encode windows k = 0..N-1 (events i0s[k]:i1s[k], start t0s[k], length dur_us) into out (N, H, W, C).
+
+    c_f, c_s, c_l: output channel of Frequency, SAE, LIF, or -1 to skip it.
+    Returns the number of events outside the H x W sensor (skipped).
+    """
+    n_win, height, width = out.shape[0], out.shape[1], out.shape[2]
+    count = np.zeros((height, width), np.int32)
+    last = np.zeros((height, width), np.int64)
+    v = np.zeros((height, width), np.float64)
+    t_last = np.zeros((height, width), np.int64)
+    fires = np.zeros((height, width), np.int32)
+    bad = 0
+    for k in range(n_win):
+        t0 = t0s[k]
+        if c_f >= 0:
+            count[:] = 0
+        if c_s >= 0:
+            last[:] = t0  # "no event" and "event at t0" both map to 0
+        if c_l >= 0:
+            v[:] = 0.0
+            fires[:] = 0
+        for i in range(i0s[k], i1s[k]):
+            xi = np.int64(x[i])
+            yi = np.int64(y[i])
+            if xi < 0 or xi >= width or yi < 0 or yi >= height:
+                bad += 1
+                continue
+            ti = np.int64(t[i])
+            if c_f >= 0:
+                count[yi, xi] += 1
+            if c_s >= 0:
+                if ti > last[yi, xi]:
+                    last[yi, xi] = ti
+            if c_l >= 0:
+                vv = v[yi, xi]
+                if vv > 0.0:
+                    vv *= math.exp((t_last[yi, xi] - ti) * inv_tau)
+                vv += step
+                t_last[yi, xi] = ti
+                if vv > threshold:
+                    fires[yi, xi] += 1
+                    vv = 0.0
+                v[yi, xi] = vv
+        two_t = 2 * dur_us
+        for r in range(height):
+            for c in range(width):
+                if c_f >= 0:
+                    out[k, r, c, c_f] = lut[min(count[r, c], 255)]
+                if c_s >= 0:
+                    # round half up of 255 (t_p - t0) / T, exact: floor((510 (t_p - t0) + T) / 2T)
+                    out[k, r, c, c_s] = (510 * (last[r, c] - t0) + dur_us) // two_t
+                if c_l >= 0:
+                    out[k, r, c, c_l] = lut[min(fires[r, c], 255)]
+    return bad
+
+
+# ----------------------------------------------------------------------------- input handling
+
+def _check_size(width, height) -> tuple[int, int]:
+    w, h = int(width), int(height)
+    if w <= 0 or h <= 0 or w != width or h != height:
+        raise ValueError(f"width and height must be positive integers (pixels), got {width!r} x {height!r}")
+    return w, h
+
+
+def _fields(events):
+    """(t int64, x, y) field views of a structured event array (no copy when t is already int64)."""
+    names = getattr(getattr(events, "dtype", None), "names", None)
+    if names is None or not {"t", "x", "y", "p"} <= set(names):
+        raise ValueError("events must be a structured array with fields t, x, y, p; "
+                         "build one with evgrasp.events.make_events(t, x, y, p)")
+    events = np.atleast_1d(events)
+    if events.ndim != 1:
+        raise ValueError(f"events must be a 1-D array, got shape {events.shape}")
+    t, x, y = events["t"], events["x"], events["y"]
+    for name, a in (("t", t), ("x", x), ("y", y)):
+        if a.dtype.kind not in "iu":
+            raise ValueError(f"events['{name}'] must be integers (t in microseconds), got dtype {a.dtype}")
+    if t.dtype != np.int64:
+        t = t.astype(np.int64)
+    return t, x, y
+
+
+def _sorted_fields(events):
+    """Field views sorted by t: the input's own views if already sorted, else a stably sorted copy."""
+    t, x, y = _fields(events)
+    if not _is_sorted(t):
+        order = np.argsort(t, kind="stable")
+        t, x, y = t[order], x[order], y[order]
+    return t, x, y
+
+
+def _channels(encoding: str) -> tuple[int, int, int, int]:
+    """(c_f, c_s, c_l, n_channels) for an encoding name."""
+    if encoding == "merged":
+        return 0, 1, 2, 3
+    if encoding not in _CHANNEL:
+        raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+    c = [-1, -1, -1]
+    c[_CHANNEL[encoding]] = 0
+    return c[0], c[1], c[2], 1
+
+
+def _run(t, x, y, i0s, i1s, t0s, window_us, width, height, encoding, lif_params):
+    if not isinstance(lif_params, LIFParams):
+        raise ValueError(f"lif_params must be an evgrasp.encode.LIFParams, got {type(lif_params).__name__}")
+    c_f, c_s, c_l, n_ch = _channels(encoding)
+    out = np.empty((len(t0s), height, width, n_ch), dtype=np.uint8)
+    bad = _encode_kernel(t, x, y, i0s, i1s, t0s, np.int64(window_us), FREQUENCY_LUT,
+                         float(lif_params.step), float(lif_params.threshold), 1.0 / float(lif_params.tau_us),
+                         c_f, c_s, c_l, out)
+    if bad:
+        raise ValueError(f"{bad} events lie outside the {width}x{height} sensor; pass the right width and height")
+    return out if n_ch == 3 else out[..., 0]
+
+
+def _window(events, t0_us, t1_us, width, height, encoding, lif_params):
+    width, height = _check_size(width, height)
+    t0, t1 = int(t0_us), int(t1_us)
+    if t0 != t0_us or t1 != t1_us or t1 <= t0:
+        raise ValueError(f"the window [t0_us, t1_us) must be integer microseconds with t1_us > t0_us, "
+                         f"got [{t0_us}, {t1_us})")
+    t, x, y = _sorted_fields(events)
+    i0, i1 = np.searchsorted(t, [t0, t1], side="left")
+    return _run(t, x, y, np.array([i0], np.int64), np.array([i1], np.int64), np.array([t0], np.int64),
+                t1 - t0, width, height, encoding, lif_params)[0]
+
+
+# ----------------------------------------------------------------------------- public API
+
+def frequency(events, t0_us: int, t1_us: int, width: int, height: int) -> np.ndarray:
+    """Frequency encoding, eq. (2), of the events in [t0_us, t1_us) -> (height, width) uint8."""
+    return _window(events, t0_us, t1_us, width, height, "frequency", LIFParams())
+
+
+def sae(events, t0_us: int, t1_us: int, width: int, height: int) -> np.ndarray:
+    """SAE encoding, eq. (3): 255 (t_p - t0) / T of the latest event per pixel -> (height, width) uint8; 0 where none."""
+    return _window(events, t0_us, t1_us, width, height, "sae", LIFParams())
+
+
+def lif(events, t0_us: int, t1_us: int, width: int, height: int, params: LIFParams = LIFParams()) -> np.ndarray:
+    """LIF encoding: per-pixel firing count in [t0_us, t1_us) mapped by eq. (2) -> (height, width) uint8."""
+    return _window(events, t0_us, t1_us, width, height, "lif", params)
+
+
+def merged(events, t0_us: int, t1_us: int, width: int, height: int,
+           lif_params: LIFParams = LIFParams()) -> np.ndarray:
+    """Merged frame [R, G, B] = [Frequency, SAE, LIF] (Section V-A) -> (height, width, 3) uint8."""
+    return _window(events, t0_us, t1_us, width, height, "merged", lif_params)
+
+
+def window_starts(t0_us: int, t1_us: int, params: EncodeParams = EncodeParams()) -> np.ndarray:
+    """Start times (N,) int64 µs of the full windows [s, s + window_us) inside [t0_us, t1_us), every stride_us.
+
+    Only whole windows are returned (a trailing partial window is dropped).
+    """
+    t0, t1 = int(t0_us), int(t1_us)
+    last = t1 - params.window_us
+    if last < t0:
+        return np.zeros(0, dtype=np.int64)
+    return np.arange(t0, last + 1, params.stride_us, dtype=np.int64)
+
+
+def encode_windows(events, t_starts_us, window_us: int, width: int, height: int, encoding: str = "merged",
+                   lif_params: LIFParams = LIFParams()) -> np.ndarray:
+    """Encode many windows [s, s + window_us) of one stream in one pass each.
+
+    t_starts_us: (N,) int µs (any order; windows may overlap).  Returns
+    (N, height, width, 3) uint8 for "merged", else (N, height, width).  Frame k
+    equals ``frequency/sae/lif/merged(events, s_k, s_k + window_us, ...)``.
+    """
+    width, height = _check_size(width, height)
+    if int(window_us) != window_us or window_us < 1:
+        raise ValueError(f"window_us must be a positive integer (microseconds), got {window_us!r}")
+    starts = np.asarray(t_starts_us)
+    if starts.ndim != 1 or (starts.size and starts.dtype.kind not in "iu"):
+        raise ValueError(f"t_starts_us must be a 1-D array of integer microseconds, got {starts.dtype} {starts.shape}")
+    starts = starts.astype(np.int64)
+    t, x, y = _sorted_fields(events)
+    i0s = np.searchsorted(t, starts, side="left").astype(np.int64)
+    i1s = np.searchsorted(t, starts + int(window_us), side="left").astype(np.int64)
+    return _run(t, x, y, i0s, i1s, starts, int(window_us), width, height, encoding, lif_params)
+
+
+def merged_windows(events, t_starts_us, window_us: int, width: int, height: int,
+                   lif_params: LIFParams = LIFParams()) -> np.ndarray:
+    """(N, height, width, 3) uint8 merged frames of the windows [s, s + window_us); see :func:`encode_windows`."""
+    return encode_windows(events, t_starts_us, window_us, width, height, "merged", lif_params)
+
+
+def encode_range(events, t0_us: int, t1_us: int, width: int, height: int,
+                 params: EncodeParams = EncodeParams(), encoding: str = "merged"):
+    """Frames over [t0_us, t1_us) with ``params``' windows (default 20 ms every 20 ms).
+
+    Returns (t_starts_us (N,) int64, frames (N, height, width[, 3]) uint8).
+    """
+    starts = window_starts(t0_us, t1_us, params)
+    return starts, encode_windows(events, starts, params.window_us, width, height, encoding, params.lif)
