@@ -1,0 +1,272 @@
+"""Object library: names, determinism, mass properties, resting on a table in MuJoCo, user meshes, errors."""
+from __future__ import annotations
+
+import re
+
+import mujoco
+import numpy as np
+import pytest
+import shapely.geometry as sg
+import trimesh
+
+from sim.envs.objects import (
+    DENSITY_KG_M3, FAMILIES, OBJECT_NAMES, add_object, build_object, get_object, load_mesh_folder,
+    resolve_objects,
+)
+
+# One object per family, a different index in each, for the fast default run.
+SAMPLE = [f"{fam}_{i % 7:02d}" for i, fam in enumerate(FAMILIES)]
+
+
+def test_names_unique_and_spread_over_families():
+    assert len(OBJECT_NAMES) == 91
+    assert len(set(OBJECT_NAMES)) == 91
+    for n in OBJECT_NAMES:
+        assert re.fullmatch(r"[a-z_]+_\d\d", n), n
+        assert n.rsplit("_", 1)[0] in FAMILIES
+    assert len(FAMILIES) >= 9
+    counts = {f: sum(n.rsplit("_", 1)[0] == f for n in OBJECT_NAMES) for f in FAMILIES}
+    assert min(counts.values()) >= 3
+
+
+def test_same_seed_identical_other_seed_differs():
+    for n in ("box_03", "mug_01", "convex_02", "hammer_05"):
+        a, b = build_object(n, seed=7), build_object(n, seed=7)
+        np.testing.assert_array_equal(a.mesh.vertices, b.mesh.vertices)
+        np.testing.assert_array_equal(a.mesh.faces, b.mesh.faces)
+        assert a.mass_kg == b.mass_kg
+        c = build_object(n, seed=8)
+        assert c.mesh.vertices.shape != a.mesh.vertices.shape or not np.allclose(c.mesh.vertices, a.mesh.vertices)
+    # different names of one family differ too
+    assert not np.allclose(build_object("box_00").mesh.extents, build_object("box_01").mesh.extents)
+
+
+def test_box_mass_and_inertia_analytic():
+    o = build_object("box_02")
+    x, y, z = o.mesh.extents
+    rho = DENSITY_KG_M3["box"]
+    m = rho * x * y * z
+    assert o.mass_kg == pytest.approx(m, rel=1e-9)
+    np.testing.assert_allclose(np.diag(o.inertia), m / 12 * np.array([y * y + z * z, x * x + z * z, x * x + y * y]),
+                               rtol=1e-9)
+    np.testing.assert_allclose(o.com, [0, 0, z / 2], atol=1e-12)
+
+
+def test_cylinder_mass_and_inertia_analytic():
+    o = build_object("cylinder_04")
+    r = o.mesh.extents[0] / 2           # 40-gon: circumradius; area = n/2 r^2 sin(2 pi / n)
+    h = o.mesh.extents[2]
+    m = DENSITY_KG_M3["cylinder"] * np.pi * r * r * h
+    assert o.mass_kg == pytest.approx(m, rel=0.01)
+    izz = 0.5 * m * r * r
+    ixx = m * (3 * r * r + h * h) / 12
+    np.testing.assert_allclose(np.diag(o.inertia), [ixx, ixx, izz], rtol=0.02)
+
+
+def _check_plausible(o):
+    assert o.mesh.is_watertight
+    assert 0.005 < o.mass_kg < 1.5, (o.name, o.mass_kg)
+    rho = o.mass_kg / o.mesh.volume
+    assert 100 < rho < 2500, (o.name, rho)
+    w = np.linalg.eigvalsh(o.inertia)
+    np.testing.assert_allclose(o.inertia, o.inertia.T, atol=1e-15)
+    assert w.min() > 0, (o.name, w)
+    assert w[0] + w[1] >= w[2] * (1 - 1e-9)  # triangle inequality of principal moments
+    # resting pose: bottom at z = 0, com above the origin and inside the support polygon
+    assert o.mesh.bounds[0, 2] == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(o.com[:2], 0.0, atol=1e-9)
+    bottom = o.mesh.vertices[o.mesh.vertices[:, 2] < 1e-6, :2]
+    support = sg.MultiPoint([tuple(p) for p in bottom]).convex_hull
+    assert support.buffer(-0.002).contains(sg.Point(o.com[0], o.com[1])), o.name
+    assert 0.01 < o.mesh.extents.max() < 0.35  # tabletop size (graspability: tests/test_grasps.py)
+
+
+@pytest.mark.parametrize("name", SAMPLE)
+def test_sample_builds_plausible(name):
+    _check_plausible(build_object(name))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", OBJECT_NAMES)
+def test_every_object_builds_plausible(name):
+    _check_plausible(build_object(name))
+
+
+def _settle(o, table="plane", pos=(0.02, -0.01, 0.0), yaw=0.4, seconds=1.5):
+    """Drop `o` onto a table in a tiny scene; returns (displacement m, tilt deg, warnings)."""
+    s = mujoco.MjSpec()
+    s.option.timestep = 0.002
+    g = s.worldbody.add_geom()
+    if table == "plane":
+        g.type, g.size = mujoco.mjtGeom.mjGEOM_PLANE, [1, 1, 0.1]
+        top = 0.0
+    else:
+        g.type, g.size, g.pos = mujoco.mjtGeom.mjGEOM_BOX, [0.4, 0.4, 0.02], [0, 0, 0.7]
+        top = 0.72
+    p = (pos[0], pos[1], top + pos[2])
+    add_object(s, o, pos=p, yaw_rad=yaw)
+    m = s.compile()
+    d = mujoco.MjData(m)
+    for _ in range(int(seconds / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    warnings = [int(d.warning[i].number) for i in range(len(d.warning))]
+    disp = np.linalg.norm(d.qpos[:3] - (np.array(p) + [0, 0, 0]))
+    z_axis = np.zeros(9)
+    mujoco.mju_quat2Mat(z_axis, d.qpos[3:7])
+    tilt = np.degrees(np.arccos(np.clip(z_axis[8], -1, 1)))
+    return disp, tilt, warnings, d.qvel.copy()
+
+
+def _check_settles(name, table):
+    disp, tilt, warnings, qvel = _settle(build_object(name), table)
+    assert not any(warnings), (name, warnings)
+    assert disp < 0.003, (name, disp)
+    assert tilt < 2.0, (name, tilt)
+    # at rest: a box table's convex-convex contacts leave a slight rocking (< 0.1 rad/s, sub-degree)
+    assert np.linalg.norm(qvel[:3]) < 5e-3 and np.linalg.norm(qvel[3:]) < 0.1, (name, qvel)
+
+
+@pytest.mark.parametrize("name", SAMPLE)
+def test_sample_settles_on_plane(name):
+    _check_settles(name, "plane")
+
+
+@pytest.mark.parametrize("name", SAMPLE[::3])
+def test_sample_settles_on_box_table(name):
+    _check_settles(name, "box")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", OBJECT_NAMES)
+def test_every_object_settles(name):
+    _check_settles(name, "plane")
+    _check_settles(name, "box")
+
+
+def test_add_object_places_mesh_and_inertia():
+    o = build_object("mug_03")
+    s = mujoco.MjSpec()
+    pos, yaw = np.array([0.1, -0.2, 0.3]), 0.7
+    add_object(s, o, pos=pos, name="thing", yaw_rad=yaw)
+    m = s.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    gid = m.geom("thing_geom").id
+    mid = m.geom_dataid[gid]
+    v = m.mesh_vert[m.mesh_vertadr[mid]:m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+    world = v @ d.geom_xmat[gid].reshape(3, 3).T + d.geom_xpos[gid]
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    rz = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])
+    expect = o.mesh.vertices @ rz.T + pos
+    np.testing.assert_allclose(np.sort(world, axis=0)[[0, -1]], np.sort(expect, axis=0)[[0, -1]], atol=1e-7)
+    bid = m.body("thing").id
+    assert m.body_mass[bid] == pytest.approx(o.mass_kg)
+    np.testing.assert_allclose(d.xipos[bid], rz @ o.com + pos, atol=1e-9)
+    # inertia in the world frame equals R I R^T
+    ximat = d.ximat[bid].reshape(3, 3)
+    np.testing.assert_allclose(ximat @ np.diag(m.body_inertia[bid]) @ ximat.T, rz @ o.inertia @ rz.T,
+                               atol=1e-12)
+    assert m.jnt_type[m.joint("thing_free").id] == mujoco.mjtJoint.mjJNT_FREE
+
+
+def _write_meshes(tmp_path):
+    box = trimesh.creation.box(extents=(0.08, 0.05, 0.02))
+    rot = trimesh.transformations.random_rotation_matrix(np.random.default_rng(3).random(3))
+    box.apply_transform(rot)
+    box.apply_translation([0.3, -0.1, 0.5])
+    box.export(tmp_path / "tilted_box.stl")
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.02, sections=32)
+    cyl.export(tmp_path / "puck.obj")
+    (tmp_path / "notes.txt").write_text("not a mesh")
+    return box
+
+
+def test_user_mesh_folder_loads_in_stable_pose(tmp_path):
+    _write_meshes(tmp_path)
+    objs = load_mesh_folder(tmp_path)
+    assert sorted(objs) == ["puck", "tilted_box"]
+    b = objs["tilted_box"]
+    assert b.family == "user"
+    # the most probable resting pose of a flat box is its largest face down
+    # (STL stores float32: micrometre tolerances), long side along x
+    np.testing.assert_allclose(b.mesh.extents, [0.08, 0.05, 0.02], atol=1e-6)
+    assert b.mesh.bounds[0, 2] == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(b.com, [0, 0, 0.01], atol=1e-6)
+    assert b.mass_kg == pytest.approx(DENSITY_KG_M3["user"] * 0.08 * 0.05 * 0.02, rel=1e-4)
+    p = objs["puck"]
+    assert p.mesh.extents[2] == pytest.approx(0.02, abs=1e-6)  # lies on a flat cap
+    _check_plausible(p)
+    disp, tilt, warnings, _ = _settle(b)
+    assert not any(warnings) and disp < 0.003 and tilt < 2.0
+    # resolve_objects mixes user names and defaults; get_object finds both
+    assert resolve_objects("puck,box_00", mesh_dir=tmp_path) == ["puck", "box_00"]
+    assert resolve_objects(3, mesh_dir=tmp_path) == ["puck", "tilted_box", "box_00"]
+    assert get_object("puck", mesh_dir=tmp_path).mass_kg == pytest.approx(p.mass_kg)
+
+
+def test_resolve_objects_counts_and_names():
+    assert resolve_objects("3") == ["box_00", "cylinder_00", "bottle_00"]
+    first = resolve_objects(len(FAMILIES))
+    assert sorted(n.rsplit("_", 1)[0] for n in first) == sorted(FAMILIES)
+    assert sorted(resolve_objects("all")) == sorted(OBJECT_NAMES)
+    assert resolve_objects(["mug_01", "torus_06"]) == ["mug_01", "torus_06"]
+    assert resolve_objects(" mug_01, torus_06 ") == ["mug_01", "torus_06"]
+
+
+def _one_line(exc):
+    msg = str(exc.value)
+    assert "\n" not in msg and len(msg) > 20
+    return msg
+
+
+def test_errors_unknown_and_bad_selection():
+    with pytest.raises(ValueError) as e:
+        build_object("teapot_00")
+    assert "python -m sim.envs.objects" in _one_line(e)
+    with pytest.raises(ValueError) as e:
+        resolve_objects("box_00,teapot")
+    assert "teapot" in _one_line(e)
+    for bad in (0, "0", 92, [], "box_00,box_00"):
+        with pytest.raises(ValueError) as e:
+            resolve_objects(bad)
+        _one_line(e)
+
+
+def test_errors_bad_mesh_folders(tmp_path):
+    with pytest.raises(ValueError) as e:
+        load_mesh_folder(tmp_path / "missing")
+    assert "folder" in _one_line(e)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError) as e:
+        load_mesh_folder(tmp_path / "empty")
+    assert "OBJ/STL" in _one_line(e)
+    # unreadable
+    d = tmp_path / "garbage"
+    d.mkdir()
+    (d / "junk.stl").write_bytes(b"\x00\x01 definitely not an stl")
+    with pytest.raises(ValueError) as e:
+        load_mesh_folder(d)
+    _one_line(e)
+    # open tube: not watertight and not fillable
+    d = tmp_path / "open"
+    d.mkdir()
+    tube = trimesh.creation.cylinder(radius=0.02, height=0.05, sections=24)
+    keep = np.abs(tube.face_normals[:, 2]) < 0.5
+    trimesh.Trimesh(tube.vertices, tube.faces[keep], process=False).export(d / "tube.stl")
+    with pytest.raises(ValueError) as e:
+        load_mesh_folder(d)
+    assert "watertight" in _one_line(e)
+    # millimetres instead of metres
+    d = tmp_path / "mm"
+    d.mkdir()
+    trimesh.creation.box(extents=(80, 50, 20)).export(d / "big.stl")
+    with pytest.raises(ValueError) as e:
+        load_mesh_folder(d)
+    assert "metres" in _one_line(e)
+    # clash with a default name
+    d = tmp_path / "clash"
+    d.mkdir()
+    trimesh.creation.box(extents=(0.05, 0.05, 0.05)).export(d / "box_00.stl")
+    with pytest.raises(ValueError) as e:
+        load_mesh_folder(d)
+    _one_line(e)
