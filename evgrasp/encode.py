@@ -126,28 +126,44 @@ def _is_sorted(t) -> bool:
 
 
 @numba.njit(cache=True, nogil=True)
+def _searchsorted_left(t, values):
+    """np.searchsorted(t, values, side="left") for a sorted, possibly strided t (no contiguous copy)."""
+    out = np.empty(values.shape[0], np.int64)
+    for k in range(values.shape[0]):
+        lo, hi, v = 0, t.shape[0], values[k]
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if t[mid] < v:
+                lo = mid + 1
+            else:
+                hi = mid
+        out[k] = lo
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def _encode_kernel(t, x, y, i0s, i1s, t0s, dur_us, lut, step, threshold, inv_tau, c_f, c_s, c_l, out):
     """Encode windows k = 0..N-1 (events i0s[k]:i1s[k], start t0s[k], length dur_us) into out (N, H, W, C).
 
+    out must be zero-filled: only pixels with events in a window are written.
     c_f, c_s, c_l: output channel of Frequency, SAE, LIF, or -1 to skip it.
     Returns the number of events outside the H x W sensor (skipped).
     """
     n_win, height, width = out.shape[0], out.shape[1], out.shape[2]
-    count = np.zeros((height, width), np.int32)
-    last = np.zeros((height, width), np.int64)
-    v = np.zeros((height, width), np.float64)
-    t_last = np.zeros((height, width), np.int64)
-    fires = np.zeros((height, width), np.int32)
+    n_pix = height * width
+    # per-pixel state, reset lazily: stamp[q] == k + 1 once pixel q has an event in window k
+    stamp = np.zeros(n_pix, np.int64)
+    touched = np.empty(n_pix, np.int64)
+    count = np.zeros(n_pix, np.int32)
+    last = np.zeros(n_pix, np.int64)
+    v = np.zeros(n_pix, np.float64)
+    t_last = np.zeros(n_pix, np.int64)
+    fires = np.zeros(n_pix, np.int32)
+    two_t = 2 * dur_us
     bad = 0
     for k in range(n_win):
         t0 = t0s[k]
-        if c_f >= 0:
-            count[:] = 0
-        if c_s >= 0:
-            last[:] = t0  # "no event" and "event at t0" both map to 0
-        if c_l >= 0:
-            v[:] = 0.0
-            fires[:] = 0
+        n_touched = 0
         for i in range(i0s[k], i1s[k]):
             xi = np.int64(x[i])
             yi = np.int64(y[i])
@@ -155,31 +171,46 @@ def _encode_kernel(t, x, y, i0s, i1s, t0s, dur_us, lut, step, threshold, inv_tau
                 bad += 1
                 continue
             ti = np.int64(t[i])
-            if c_f >= 0:
-                count[yi, xi] += 1
-            if c_s >= 0:
-                if ti > last[yi, xi]:
-                    last[yi, xi] = ti
+            q = yi * width + xi
+            if stamp[q] != k + 1:
+                stamp[q] = k + 1
+                touched[n_touched] = q
+                n_touched += 1
+                count[q] = 1
+                last[q] = ti
+                # LIF: the first event of the window starts from v = 0
+                t_last[q] = ti
+                if step > threshold:
+                    fires[q] = 1
+                    v[q] = 0.0
+                else:
+                    fires[q] = 0
+                    v[q] = step
+                continue
+            count[q] += 1
+            if ti > last[q]:
+                last[q] = ti
             if c_l >= 0:
-                vv = v[yi, xi]
+                vv = v[q]
                 if vv > 0.0:
-                    vv *= math.exp((t_last[yi, xi] - ti) * inv_tau)
+                    vv *= math.exp((t_last[q] - ti) * inv_tau)
                 vv += step
-                t_last[yi, xi] = ti
+                t_last[q] = ti
                 if vv > threshold:
-                    fires[yi, xi] += 1
+                    fires[q] += 1
                     vv = 0.0
-                v[yi, xi] = vv
-        two_t = 2 * dur_us
-        for r in range(height):
-            for c in range(width):
-                if c_f >= 0:
-                    out[k, r, c, c_f] = lut[min(count[r, c], 255)]
-                if c_s >= 0:
-                    # round half up of 255 (t_p - t0) / T, exact: floor((510 (t_p - t0) + T) / 2T)
-                    out[k, r, c, c_s] = (510 * (last[r, c] - t0) + dur_us) // two_t
-                if c_l >= 0:
-                    out[k, r, c, c_l] = lut[min(fires[r, c], 255)]
+                v[q] = vv
+        for j in range(n_touched):
+            q = touched[j]
+            r = q // width
+            c = q - r * width
+            if c_f >= 0:
+                out[k, r, c, c_f] = lut[min(count[q], 255)]
+            if c_s >= 0:
+                # round half up of 255 (t_p - t0) / T, exact: floor((510 (t_p - t0) + T) / 2T)
+                out[k, r, c, c_s] = (510 * (last[q] - t0) + dur_us) // two_t
+            if c_l >= 0:
+                out[k, r, c, c_l] = lut[min(fires[q], 255)]
     return bad
 
 
@@ -234,7 +265,7 @@ def _run(t, x, y, i0s, i1s, t0s, window_us, width, height, encoding, lif_params)
     if not isinstance(lif_params, LIFParams):
         raise ValueError(f"lif_params must be an evgrasp.encode.LIFParams, got {type(lif_params).__name__}")
     c_f, c_s, c_l, n_ch = _channels(encoding)
-    out = np.empty((len(t0s), height, width, n_ch), dtype=np.uint8)
+    out = np.zeros((len(t0s), height, width, n_ch), dtype=np.uint8)
     bad = _encode_kernel(t, x, y, i0s, i1s, t0s, np.int64(window_us), FREQUENCY_LUT,
                          float(lif_params.step), float(lif_params.threshold), 1.0 / float(lif_params.tau_us),
                          c_f, c_s, c_l, out)
@@ -250,7 +281,7 @@ def _window(events, t0_us, t1_us, width, height, encoding, lif_params):
         raise ValueError(f"the window [t0_us, t1_us) must be integer microseconds with t1_us > t0_us, "
                          f"got [{t0_us}, {t1_us})")
     t, x, y = _sorted_fields(events)
-    i0, i1 = np.searchsorted(t, [t0, t1], side="left")
+    i0, i1 = _searchsorted_left(t, np.array([t0, t1], np.int64))
     return _run(t, x, y, np.array([i0], np.int64), np.array([i1], np.int64), np.array([t0], np.int64),
                 t1 - t0, width, height, encoding, lif_params)[0]
 
@@ -306,8 +337,8 @@ def encode_windows(events, t_starts_us, window_us: int, width: int, height: int,
         raise ValueError(f"t_starts_us must be a 1-D array of integer microseconds, got {starts.dtype} {starts.shape}")
     starts = starts.astype(np.int64)
     t, x, y = _sorted_fields(events)
-    i0s = np.searchsorted(t, starts, side="left").astype(np.int64)
-    i1s = np.searchsorted(t, starts + int(window_us), side="left").astype(np.int64)
+    i0s = _searchsorted_left(t, starts)
+    i1s = _searchsorted_left(t, starts + int(window_us))
     return _run(t, x, y, i0s, i1s, starts, int(window_us), width, height, encoding, lif_params)
 
 

@@ -1,0 +1,85 @@
+"""Throughput of the event-to-frame encodings: ``python -m evgrasp.bench.encode [--events N] [--rate-mev-s R]``.
+
+A synthetic DAVIS240 stream (a vertical edge sweeping the sensor plus uniform
+noise, sorted by time) is encoded into 20 ms windows with
+:func:`evgrasp.encode.encode_windows` (the dataset builder's path) and with the
+single-window functions; prints million events per second, one thread.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numba
+import numpy as np
+
+from evgrasp import encode as E
+from evgrasp.camera import CameraModel
+from evgrasp.events import make_events
+
+
+def moving_edge_stream(n_events: int, rate_mev_s: float, width: int, height: int,
+                       noise_fraction: float = 0.1, seed: int = 0) -> np.ndarray:
+    """(n_events,) sorted events: an edge moving at 2 sensor widths per second, plus uniform noise."""
+    rng = np.random.default_rng(seed)
+    duration_us = int(n_events / rate_mev_s)
+    t = np.sort(rng.integers(0, duration_us, n_events))
+    x_edge = (2.0 * width * t / 1e6 + rng.normal(0.0, 1.0, n_events)) % width
+    noise = rng.random(n_events) < noise_fraction
+    x = np.where(noise, rng.integers(0, width, n_events), x_edge.astype(np.int64))
+    y = rng.integers(0, height, n_events)
+    return make_events(t, x, y, rng.integers(0, 2, n_events), sort=False)
+
+
+def _best(fn, repeats: int) -> float:
+    fn()  # load the compiled kernel
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench(n_events: int = 4_000_000, rate_mev_s: float = 2.0, repeats: int = 3) -> dict:
+    cam = CameraModel()
+    w, h = cam.width, cam.height
+    ev = moving_edge_stream(n_events, rate_mev_s, w, h)
+    params = E.EncodeParams()
+    starts = E.window_starts(int(ev["t"][0]), int(ev["t"][-1]) + 1, params)
+    lo = np.searchsorted(ev["t"], starts[0])
+    hi = np.searchsorted(ev["t"], starts[-1] + params.window_us)
+    n_used = int(hi - lo)
+    out = {"events": n_used, "windows": len(starts), "events_per_window": n_used / max(len(starts), 1)}
+    for name in E.ENCODINGS:
+        dt = _best(lambda: E.encode_windows(ev, starts, params.window_us, w, h, name, params.lif), repeats)
+        out[f"batch_{name}_mev_s"] = n_used / dt / 1e6
+    # single-window API on one 20 ms slice (includes the per-call sortedness check and allocation)
+    s0 = int(starts[len(starts) // 2])
+    sl = ev[np.searchsorted(ev["t"], s0):np.searchsorted(ev["t"], s0 + params.window_us)]
+    fns = {"frequency": E.frequency, "sae": E.sae, "lif": E.lif, "merged": E.merged}
+    for name, fn in fns.items():
+        dt = _best(lambda: fn(sl, s0, s0 + params.window_us, w, h), repeats * 5)
+        out[f"single_{name}_mev_s"] = len(sl) / dt / 1e6
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--events", type=int, default=4_000_000, help="events in the synthetic stream")
+    ap.add_argument("--rate-mev-s", type=float, default=2.0, help="event rate, million events per second")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    numba.set_num_threads(1)
+    r = bench(args.events, args.rate_mev_s, args.repeats)
+    print(f"{r['events']} events in {r['windows']} windows of 20 ms ({r['events_per_window']:.0f} events/window), "
+          f"240x180, one thread")
+    for mode in ("batch", "single"):
+        label = "encode_windows" if mode == "batch" else "single-window functions"
+        print(f"{label}:")
+        for name in E.ENCODINGS:
+            print(f"  {name:9s} {r[f'{mode}_{name}_mev_s']:8.1f} M events/s")
+
+
+if __name__ == "__main__":
+    main()
