@@ -1,2 +1,6 @@
 """evgrasp: a MuJoCo digital twin of a neuromorphic grasping rig and its event-stream dataset pipeline."""
 __version__ = "0.1.0"
+
+from evgrasp.emulator import DVSEmulator, DVSParams
+
+__all__ = ["DVSEmulator", "DVSParams", "__version__"]

@@ -1,0 +1,95 @@
+"""Emulator benchmark: frames/s and events/s at 240x180 with every non-ideality on.
+
+    python -m evgrasp.bench.emulator [--frames 2000] [--dt-us 200] [--preset davis240|ideal]
+
+The scene is a typical moving one: a textured table (smooth blobs and sharp-edged patches,
+intensities 0.05-1.0) translating back and forth at 0.1 px per sample (0.5 px/ms at 200 us), plus four blinking
+LEDs (periods 3000/3800/4400/5000 us) whose switching times are fed as steps (two samples at
+the same time).  Frames are precomputed; only the emulator is timed.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from evgrasp.emulator import DVSEmulator, DVSParams
+from evgrasp.markers import DEFAULT_PERIODS_US, led_on
+
+W, H = 240, 180
+
+
+def make_scene(n_frames: int, dt_us: int, seed: int = 0):
+    """-> list of (t_us, frame (H, W) float32); LED switches give two samples at one time."""
+    rng = np.random.default_rng(seed)
+    big_w, big_h = W + 64, H + 64
+    yy, xx = np.mgrid[0:big_h, 0:big_w].astype(np.float32)
+    tex = np.full((big_h, big_w), 0.4, np.float32)
+    for _ in range(12):  # smooth blobs
+        cx, cy, r = rng.uniform(0, big_w), rng.uniform(0, big_h), rng.uniform(8, 40)
+        tex += rng.uniform(-0.2, 0.3) * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * r * r))
+    for _ in range(10):  # sharp patches
+        x0, y0 = rng.integers(0, big_w - 30), rng.integers(0, big_h - 30)
+        tex[y0:y0 + rng.integers(8, 30), x0:x0 + rng.integers(8, 30)] = rng.uniform(0.05, 1.0)
+    tex = np.clip(tex, 0.05, 1.0)
+    led_xy = [(60, 50), (180, 50), (60, 130), (180, 130)]
+    samples = []
+    t = 0
+    state = None
+    for k in range(n_frames):
+        phase = (k * 0.1) % 64.0
+        sx = phase if phase < 32 else 64 - phase  # back and forth, 0.1 px per sample
+        ix, fx = int(sx), sx - int(sx)
+        base = (1 - fx) * tex[16:16 + H, ix:ix + W] + fx * tex[16:16 + H, ix + 1:ix + 1 + W]
+        new_state = tuple(bool(led_on(t, p)) for p in DEFAULT_PERIODS_US)
+
+        def render(st):
+            f = base.astype(np.float32).copy()
+            for (lx, ly), on in zip(led_xy, st):
+                f[ly - 2:ly + 3, lx - 2:lx + 3] = 1.0 if on else 0.08
+            return f
+
+        if state is not None and new_state != state:
+            # an LED switched in (t - dt, t]: a step at t (two samples at one time)
+            samples.append((t, render(state)))
+        samples.append((t, render(new_state)))
+        state = new_state
+        t += dt_us
+    return samples
+
+
+def run(n_frames: int = 2000, dt_us: int = 200, preset: str = "davis240", seed: int = 0) -> dict:
+    params = DVSParams.davis240() if preset == "davis240" else DVSParams.ideal()
+    samples = make_scene(n_frames, dt_us, seed)
+    em = DVSEmulator(W, H, params, seed=seed)
+    em.feed(*samples[0])  # compile / warm up on a throwaway emulator
+    em.feed(samples[1][0], samples[1][1])
+    em = DVSEmulator(W, H, params, seed=seed)
+    n_ev = 0
+    t0 = time.perf_counter()
+    for t_us, frame in samples:
+        n_ev += len(em.feed(t_us, frame))
+    wall = time.perf_counter() - t0
+    sim_s = (samples[-1][0] - samples[0][0]) * 1e-6
+    return dict(samples=len(samples), wall_s=wall, frames_per_s=len(samples) / wall, events=n_ev,
+                events_per_wall_s=n_ev / wall, events_per_sim_s=n_ev / sim_s, sim_s=sim_s)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=2000, help="number of regular samples (default 2000)")
+    ap.add_argument("--dt-us", type=int, default=200, help="sample interval, us (default 200)")
+    ap.add_argument("--preset", choices=("davis240", "ideal"), default="davis240")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    r = run(a.frames, a.dt_us, a.preset, a.seed)
+    print(f"emulator {W}x{H}, preset {a.preset}, {r['samples']} samples over {r['sim_s']:.3f} sim s")
+    print(f"  frames/s (wall)      {r['frames_per_s']:10.0f}")
+    print(f"  events/s (wall)      {r['events_per_wall_s']:10.0f}")
+    print(f"  events/s (simulated) {r['events_per_sim_s']:10.0f}   ({r['events']} events)")
+    print(f"  sim s per wall s     {r['sim_s'] / r['wall_s']:10.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,190 @@
+"""The DVS emulator: frames of linear intensity in, DAVIS-like events out (issue 3, docs/emulator.md)."""
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+
+from evgrasp.emulator.kernels import TWO_PI, step_interval
+from evgrasp.emulator.params import DVSParams
+from evgrasp.events import EVENT_DTYPE, empty_events
+
+__all__ = ["DVSEmulator"]
+
+
+class DVSEmulator:
+    """A width x height DVS pixel array fed with samples of the scene.
+
+    ``feed(t_us, frame)`` with a float (H, W) array of linear intensity returns the events since
+    the previous call (:data:`evgrasp.events.EVENT_DTYPE`, sorted by t).  Between two samples the
+    log intensity of each pixel is linear; each threshold crossing gets its own time.  Two
+    samples at the same time make a step.  The first call sets the reference levels.
+
+    Randomness: the per-pixel fixed pattern (threshold mismatch, leak rates and phases) comes
+    from ``seed`` and so does the stream of shot noise, so the same seed and frames give
+    byte-identical events.
+    """
+
+    def __init__(self, width: int, height: int, params: DVSParams = DVSParams(), seed: int = 0):
+        for name, v in (("width", width), ("height", height)):
+            if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v <= 0 or v > 65535:
+                raise ValueError(f"DVSEmulator {name} must be an integer in 1..65535, got {v!r}")
+        if not isinstance(params, DVSParams):
+            raise ValueError(f"params must be a DVSParams (e.g. DVSParams.davis240()), got {type(params).__name__}")
+        self.width = int(width)
+        self.height = int(height)
+        self.params = params
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the signal (the next feed sets the references again) and restart the noise stream.
+
+        With ``seed`` the fixed pattern and the noise are drawn anew from that seed; without it the
+        emulator's own seed is reused, so a rerun gives the same events.
+        """
+        if seed is None:
+            seed = self.seed
+        if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self.seed = int(seed)
+        p = self.params
+        n = self.width * self.height
+        fixed = np.random.default_rng([self.seed, 0])  # fixed pattern, drawn once
+        self._noise = np.random.default_rng([self.seed, 1])  # temporal noise stream
+        c_on = np.full(n, p.c_pos)
+        c_off = np.full(n, p.c_neg)
+        if p.sigma_c > 0:
+            c_on += p.sigma_c * fixed.standard_normal(n)
+            c_off += p.sigma_c * fixed.standard_normal(n)
+            # validation keeps sigma_c <= c/2; the floor only guards the far tail
+            np.maximum(c_on, 0.25 * p.c_pos, out=c_on)
+            np.maximum(c_off, 0.25 * p.c_neg, out=c_off)
+        self._c_on, self._c_off = c_on, c_off
+        if p.leak_rate_hz > 0:
+            rate = p.leak_rate_hz * (1.0 + p.leak_jitter * fixed.standard_normal(n))
+            np.maximum(rate, 0.0, out=rate)
+            # the reference drifts by one ON threshold per leak event (v2e): log units per us
+            self._drift = rate * c_on * 1e-6
+            self._leak_phase = fixed.random(n)
+        else:
+            self._drift = np.zeros(n)
+            self._leak_phase = np.zeros(n)
+        self._u = np.zeros(n)
+        self._j = np.zeros(n)
+        self._y = np.zeros(n)
+        self._ref = np.zeros(n)
+        self._t_rel = np.full(n, -np.inf)
+        self._t0_us = None  # time origin (first sample)
+        self._t_last_us = None
+        self._cap = 4096
+
+    @property
+    def t_last_us(self) -> int | None:
+        """Time of the last sample fed, microseconds (None before the first)."""
+        return self._t_last_us
+
+    # ------------------------------------------------------------------ input
+    def _check_time(self, t_us) -> int:
+        if isinstance(t_us, bool) or not isinstance(t_us, numbers.Integral):
+            if isinstance(t_us, numbers.Real) and float(t_us).is_integer():
+                t_us = int(t_us)
+            else:
+                raise ValueError(f"t_us must be an integer number of microseconds, got {t_us!r}")
+        t_us = int(t_us)
+        if self._t_last_us is not None and t_us < self._t_last_us:
+            raise ValueError(
+                f"t_us={t_us} is before the previous sample {self._t_last_us}; feed samples in time order "
+                "(or call reset())"
+            )
+        return t_us
+
+    def _check_frame(self, frame, what: str) -> np.ndarray:
+        if not isinstance(frame, np.ndarray) or frame.shape != (self.height, self.width):
+            shape = getattr(frame, "shape", type(frame).__name__)
+            raise ValueError(f"{what} must be a numpy array of shape (H, W) = ({self.height}, {self.width}), got {shape}")
+        if frame.dtype.kind != "f":
+            raise ValueError(f"{what} must be a float array, got dtype {frame.dtype}; use frame.astype(np.float32)")
+        if frame.dtype.itemsize < 4:
+            frame = frame.astype(np.float32)
+        return frame
+
+    def feed(self, t_us: int, frame: np.ndarray) -> np.ndarray:
+        """Sample the scene at ``t_us``: frame (H, W) float, linear intensity >= 0 (any scale, ``i_ref`` =
+        full brightness).  Returns the events in (previous sample, t_us], EVENT_DTYPE sorted by t."""
+        t_us = self._check_time(t_us)
+        frame = self._check_frame(frame, "frame")
+        lo, hi = float(frame.min()), float(frame.max())
+        if not (lo >= 0.0 and hi < math.inf):
+            raise ValueError(
+                f"frame intensities must be finite and >= 0 (got min {lo}, max {hi}); clip or fix the render"
+            )
+        j = frame.reshape(-1) + frame.dtype.type(self.params.eps)
+        return self._advance(t_us, np.log(j), j)
+
+    def feed_log(self, t_us: int, log_frame: np.ndarray) -> np.ndarray:
+        """Like :meth:`feed` with log(I + eps) precomputed (the same ``params.eps``)."""
+        t_us = self._check_time(t_us)
+        log_frame = self._check_frame(log_frame, "log_frame")
+        lo, hi = float(log_frame.min()), float(log_frame.max())
+        if not (lo >= math.log(self.params.eps) - 1e-6 and hi < math.inf):
+            raise ValueError(
+                f"log_frame must be log(I + eps) with I >= 0, finite and >= log(eps)={math.log(self.params.eps):.4g} "
+                f"(got min {lo}, max {hi})"
+            )
+        u = log_frame.reshape(-1)
+        p = self.params
+        j = np.exp(u) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else u
+        return self._advance(t_us, u, j)
+
+    # ------------------------------------------------------------------ model
+    def _advance(self, t_us: int, u: np.ndarray, j: np.ndarray) -> np.ndarray:
+        p = self.params
+        if self._t0_us is None:
+            self._t0_us = self._t_last_us = t_us
+            self._u[:] = u
+            self._j[:] = j
+            self._y[:] = u
+            # leak: each pixel starts at a random phase of its leak cycle (v2e)
+            self._ref[:] = self._y - self._leak_phase * self._c_on
+            return empty_events()
+        t0 = float(self._t_last_us - self._t0_us)
+        t1 = float(t_us - self._t0_us)
+        dt = t1 - t0
+        n_pix = u.shape[0]
+        if p.shot_rate_hz > 0 and dt > 0:
+            # thinning: candidates at the darkest rate, kept with probability rate(I) / max rate
+            r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
+            m = self._noise.poisson(r_max * n_pix * dt * 1e-6)
+            pix = self._noise.integers(0, n_pix, m)
+            ts = t0 + self._noise.random(m) * dt
+            keep = self._noise.random(m)
+            pol = (self._noise.random(m) < 0.5).astype(np.uint8)
+            jm = 0.5 * (self._j[pix] + j[pix])
+            ok = keep * r_max < p.shot_rate_hz * np.sqrt(p.i_ref / jm)
+            pix, ts, pol = pix[ok], ts[ok], pol[ok]
+            order = np.lexsort((ts, pix))
+            shot_pix, shot_t, shot_p = pix[order].astype(np.int64), ts[order], pol[order]
+        else:
+            shot_pix = np.zeros(0, np.int64)
+            shot_t = np.zeros(0, np.float64)
+            shot_p = np.zeros(0, np.uint8)
+        k_max = TWO_PI * p.cutoff_hz * 1e-6
+        et, ei, ep = step_interval(
+            u, j, t0, t1, self._u, self._j, self._y, self._ref, self._c_on, self._c_off, self._drift,
+            self._t_rel, k_max, p.i_ref, float(p.refractory_us), shot_pix, shot_t, shot_p, self._cap,
+        )
+        self._t_last_us = t_us
+        n = et.shape[0]
+        if n == 0:
+            return empty_events()
+        self._cap = max(self._cap, int(1.25 * n))
+        ev = np.empty(n, dtype=EVENT_DTYPE)
+        ev["t"] = np.floor(et + 0.5).astype(np.int64) + self._t0_us
+        ev["x"] = ei % self.width
+        ev["y"] = ei // self.width
+        ev["p"] = ep
+        if n > 1:
+            ev = ev[np.argsort(ev["t"], kind="stable")]
+        return ev

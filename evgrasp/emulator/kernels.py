@@ -1,0 +1,263 @@
+"""Numba kernels of the DVS pixel model: one interval between two samples, every pixel.
+
+Per pixel, over an interval [t0, t1] (microseconds since the first sample):
+
+* input  u(t) = log(I + eps), linear between the samples (slope s);
+* photoreceptor y' = k (u - y), k = 2 pi f_c(I) (per us), constant within the interval
+  (f_c from the mean of I + eps at the two ends); solved exactly for the linear input:
+  y(t) = u(t) - s/k + B exp(-k (t - t0)),  B = y0 - u0 + s/k;
+* leak: the reference drifts down at d per us, written as w(t) = y(t) + d t against a fixed
+  reference R (ON when w >= R + c_on, OFF when w <= R - c_off);
+* w has at most one extremum per interval, so each monotone piece is searched for
+  crossings in time order, each event at its own crossing time;
+* refractory: after an event at t_e the pixel is blind until t_e + r, and then memorises
+  R = w(t_e + r) (with r = 0: R moves by exactly one threshold);
+* shot-noise events (drawn outside, sorted by pixel and time) are merged in time order.
+
+An interval with t1 == t0 is a step: the input jumps; without the low-pass every crossing is
+at t0, with it y is continuous and nothing happens until time passes.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True, inline="always")
+def _w(tau, u0, s, k, B, filt, d, t0):
+    """w(t0 + tau): the photoreceptor output plus the leak drift."""
+    if filt:
+        y = u0 + s * tau - s / k + B * math.exp(-k * tau)
+    else:
+        y = u0 + s * tau
+    return y + d * (t0 + tau)
+
+
+@njit(cache=True)
+def _solve(lo, hi, target, up, u0, s, k, B, filt, d, t0):
+    """Time tau in [lo, hi] where the monotone w crosses target (up: rising)."""
+    sg = 1.0 if up else -1.0
+    flo = sg * (_w(lo, u0, s, k, B, filt, d, t0) - target)
+    if flo >= 0.0:
+        return lo
+    if not filt:
+        # linear: exact
+        tau = (target - u0 - d * t0) / (s + d)
+        return min(max(tau, lo), hi)
+    a, b = lo, hi
+    tau = 0.5 * (a + b)
+    for _ in range(100):
+        e = math.exp(-k * tau)
+        f = sg * (u0 + s * tau - s / k + B * e + d * (t0 + tau) - target)
+        if f >= 0.0:
+            b = tau
+        else:
+            a = tau
+        fp = sg * (s + d - k * B * e)
+        nt = tau - f / fp if fp > 0.0 else 0.5 * (a + b)
+        if not (a < nt < b):
+            nt = 0.5 * (a + b)
+        if abs(nt - tau) < 1e-5 or (b - a) < 1e-5:
+            return nt
+        tau = nt
+    return tau
+
+
+@njit(cache=True)
+def _push(buf_t, buf_i, buf_p, n, t, i, p):
+    if n >= buf_t.shape[0]:
+        m = 2 * buf_t.shape[0]
+        nt = np.empty(m, np.float64)
+        ni = np.empty(m, np.int64)
+        npp = np.empty(m, np.uint8)
+        nt[:n] = buf_t[:n]
+        ni[:n] = buf_i[:n]
+        npp[:n] = buf_p[:n]
+        buf_t, buf_i, buf_p = nt, ni, npp
+    buf_t[n] = t
+    buf_i[n] = i
+    buf_p[n] = p
+    return buf_t, buf_i, buf_p, n + 1
+
+
+@njit(cache=True)
+def step_interval(u1_arr, j1_arr, t0, t1,
+                  u_st, j_st, y_st, ref, c_on, c_off, drift, t_rel,
+                  k_max, i_ref, refr,
+                  shot_pix, shot_t, shot_p, cap):
+    """Advance every pixel from t0 to t1 (us, relative); return events (t float us, flat index, p).
+
+    u1_arr, j1_arr: (N,) new log(I + eps) and I + eps.  State arrays (N,) are updated in place:
+    u_st, j_st (last input), y_st (photoreceptor), ref (reference R), c_on, c_off (thresholds),
+    drift (leak, log units per us), t_rel (release time of the reset, us).
+    k_max: 2 pi cutoff in rad/us (0 disables the low-pass).  refr: refractory, us.
+    shot_pix, shot_t, shot_p: shot-noise candidates sorted by pixel then time.
+    """
+    n_pix = u1_arr.shape[0]
+    dt = t1 - t0
+    filt = k_max > 0.0
+    buf_t = np.empty(cap, np.float64)
+    buf_i = np.empty(cap, np.int64)
+    buf_p = np.empty(cap, np.uint8)
+    n = 0
+    sp = 0
+    n_shot = shot_pix.shape[0]
+    for i in range(n_pix):
+        u0 = u_st[i]
+        u1 = np.float64(u1_arr[i])
+        j1 = np.float64(j1_arr[i])
+        y0 = y_st[i]
+        d = drift[i]
+        R = ref[i]
+        tr = t_rel[i]
+        has_shot = sp < n_shot and shot_pix[sp] == i
+        # --- the interval's signal, exact ---
+        if dt > 0.0:
+            s = (u1 - u0) / dt
+            if filt:
+                jm = 0.5 * (j_st[i] + j1)
+                k = k_max * min(1.0, jm / i_ref)
+                a = math.exp(-k * dt)
+                B = y0 - u0 + s / k
+                y1 = u1 - s / k + B * a
+            else:
+                k = 1.0
+                a = 0.0
+                B = 0.0
+                y1 = u1
+        else:
+            s = 0.0
+            k = 1.0
+            a = 1.0
+            B = 0.0
+            y1 = y0 if filt else u1
+        u_st[i] = u1
+        j_st[i] = j1
+        y_st[i] = y1
+        if tr > t1 and not has_shot:
+            continue  # blind the whole interval
+        w0 = y0 + d * t0
+        w1 = y1 + d * t1
+        hi = max(w0, w1)
+        lo = min(w0, w1)
+        tm = -1.0  # extremum (tau), -1 if none inside
+        if filt and dt > 0.0:
+            g0 = s + d - k * B
+            g1 = s + d - k * B * a
+            if (g0 > 0.0) != (g1 > 0.0) and B != 0.0:
+                q = (s + d) / (k * B)
+                if q > 0.0:
+                    tmc = -math.log(q) / k
+                    if 0.0 < tmc < dt:
+                        tm = tmc
+                        wm = _w(tm, u0, s, k, B, filt, d, t0)
+                        hi = max(hi, wm)
+                        lo = min(lo, wm)
+        if tr <= t0 and not has_shot and hi < R + c_on[i] and lo > R - c_off[i]:
+            continue  # fast path: no event
+        # --- slow path: events in time order ---
+        con = c_on[i]
+        coff = c_off[i]
+        if dt == 0.0:
+            # a step: every crossing at t0 (no low-pass), or nothing (low-pass)
+            while sp < n_shot and shot_pix[sp] == i:
+                sp += 1  # no time passes: no shot noise
+            if tr > t0 or filt:
+                continue
+            while True:
+                if w1 >= R + con:
+                    buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0, i, 1)
+                    R += con
+                elif w1 <= R - coff:
+                    buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0, i, 0)
+                    R -= coff
+                else:
+                    break
+                if refr > 0.0:
+                    t_rel[i] = t0 + refr
+                    break
+            ref[i] = R
+            continue
+        ta = 0.0  # current time, tau from t0
+        if tr > t0:
+            if tr <= t1:
+                ta = tr - t0
+                R = _w(ta, u0, s, k, B, filt, d, t0)
+            else:
+                ta = dt + 1.0  # blind through the interval
+        while True:
+            if ta > dt:
+                break
+            # next signal crossing in (ta, dt]
+            tc = -1.0
+            pol = 0
+            target = 0.0
+            p_lo = ta
+            for piece in range(2):
+                if tm > 0.0:
+                    pa = 0.0 if piece == 0 else tm
+                    pb = tm if piece == 0 else dt
+                else:
+                    if piece == 1:
+                        break
+                    pa = 0.0
+                    pb = dt
+                if pb <= p_lo:
+                    continue
+                pa = max(pa, p_lo)
+                wa = _w(pa, u0, s, k, B, filt, d, t0)
+                wb = _w(pb, u0, s, k, B, filt, d, t0)
+                if wb > wa:
+                    target = R + con
+                    if wb >= target:
+                        tc = _solve(pa, pb, target, True, u0, s, k, B, filt, d, t0)
+                        pol = 1
+                        break
+                elif wb < wa:
+                    target = R - coff
+                    if wb <= target:
+                        tc = _solve(pa, pb, target, False, u0, s, k, B, filt, d, t0)
+                        pol = 0
+                        break
+            # next shot-noise candidate of this pixel
+            ts = -1.0
+            while sp < n_shot and shot_pix[sp] == i:
+                ts = shot_t[sp] - t0
+                if ts < ta:
+                    sp += 1  # blind (refractory): dropped
+                    ts = -1.0
+                    continue
+                break
+            if ts >= 0.0 and (tc < 0.0 or ts <= tc):
+                pol = shot_p[sp]
+                sp += 1
+                buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + ts, i, pol)
+                te = ts
+                if refr <= 0.0:
+                    R = R + con if pol == 1 else R - coff
+                    ta = te
+                    continue
+            elif tc >= 0.0:
+                buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + tc, i, pol)
+                te = tc
+                if refr <= 0.0:
+                    R = target
+                    ta = te
+                    continue
+            else:
+                break
+            # refractory: blind until te + refr, then memorise the signal
+            trel_new = t0 + te + refr
+            t_rel[i] = trel_new
+            if trel_new > t1:
+                break
+            ta = te + refr
+            R = _w(ta, u0, s, k, B, filt, d, t0)
+        while sp < n_shot and shot_pix[sp] == i:
+            sp += 1
+        ref[i] = R
+    return buf_t[:n], buf_i[:n], buf_p[:n]
