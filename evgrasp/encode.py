@@ -67,17 +67,19 @@ class LIFParams:
     once and ``v`` resets to 0.  Every window starts from ``v = 0`` and a zero
     firing count, so a frame depends only on its own window's events.
 
-    Defaults (``step=1, threshold=1.5, tau_us=5000``): a pixel fires when two
-    events arrive within ``tau_us·ln 2 ≈ 3.5 ms`` of each other, which an edge
-    crossing a pixel does (a burst of events within a few ms) and isolated
-    sensor noise does not; a 20 ms window of a moving edge thus keeps the
-    edges, drops the noise, and counts 1-3 firings per edge pixel (eq. (2):
-    118-231), not saturated like the Frequency channel.
+    Defaults (``step=1, threshold=1.5, tau_us=10000``): a pixel fires when two
+    events arrive within ``tau_us·ln 2 ≈ 6.9 ms`` of each other.  An edge
+    crossing a pixel does that (a burst of events, at image speeds from about
+    50 px/s up), isolated sensor noise does not (at 0.5 Hz per pixel, two noise
+    events at one pixel within 7 ms are rare).  A 20 ms window of a moving edge
+    thus keeps the edge, drops the noise, and counts about one firing per two
+    events (eq. (2): 118-231 for 1-3 firings), saturating later than the
+    Frequency channel (see ``docs/encodings.md``).
     """
 
     step: float = 1.0
     threshold: float = 1.5
-    tau_us: float = 5000.0
+    tau_us: float = 10000.0
 
     def __post_init__(self):
         for name in ("step", "threshold", "tau_us"):

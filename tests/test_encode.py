@@ -79,13 +79,46 @@ def test_lif_fires_only_when_strictly_above_threshold():
 
 
 def test_lif_defaults_drop_isolated_noise_and_keep_bursts():
-    # Default: two events within tau ln 2 ~ 3.5 ms fire; one isolated event never does.
+    # Default: two events within tau ln 2 ~ 6.9 ms fire; one isolated event never does.
     rows = [(5000, 0, 0),                                  # isolated (noise)
-            (2000, 1, 0), (9000, 1, 0),                    # 7 ms apart: 1 + e^-1.4 = 1.25, no firing
-            (3000, 2, 0), (4000, 2, 0), (5000, 2, 0)]      # burst: fires once (1 + e^-0.2 = 1.82)
+            (2000, 1, 0), (10000, 1, 0),                   # 8 ms apart: 1 + e^-0.8 = 1.449, no firing
+            (3000, 2, 0), (4000, 2, 0), (5000, 2, 0)]      # burst: fires once (1 + e^-0.1 = 1.905)
     e = ev(rows)
     np.testing.assert_array_equal(E.lif(e, 0, 20000, 3, 1), [[0, 0, 118]])
     np.testing.assert_array_equal(E.frequency(e, 0, 20000, 3, 1), [[118, 194, 231]])
+
+
+def moving_edge(speed_px_s, width=60, height=20, window_us=20000, events_per_crossing=6, blur_px=2.0, seed=0):
+    """A vertical edge sweeping +x from column 2 at t = 0: each pixel it crosses gets events_per_crossing events
+    spread uniformly over the blur_px / speed crossing time (kept if inside the window); plus isolated noise.
+
+    Returns (events, edge pixel mask (height, width): >= 2 events in the window, noise pixel mask).
+    """
+    rng = np.random.default_rng(seed)
+    rows = []
+    for c in range(width):
+        ta, tb = (c - 2) / speed_px_s * 1e6, (c - 2 + blur_px) / speed_px_s * 1e6
+        for r in range(height):
+            rows += [(int(t), c, r) for t in rng.uniform(ta, tb, events_per_crossing) if 0 <= t < window_us]
+    counts = np.zeros((height, width), int)
+    for _, c, r in rows:
+        counts[r, c] += 1
+    # sensor noise: one event each at 100 random pixels the edge does not reach
+    free = np.flatnonzero(counts == 0)
+    q = rng.choice(free, size=min(100, free.size), replace=False)
+    noise = [(int(rng.integers(0, window_us)), int(qq % width), int(qq // width)) for qq in q]
+    noise_px = np.zeros((height, width), bool)
+    noise_px.flat[q] = True
+    return ev(rows + noise), counts >= 2, noise_px
+
+
+@pytest.mark.parametrize("speed,min_kept", [(50, 0.6), (100, 0.9), (300, 0.95), (1000, 0.95)])
+def test_lif_defaults_keep_moving_edges_and_drop_noise(speed, min_kept):
+    e, edge_px, noise_px = moving_edge(speed)
+    m = E.merged(e, 0, 20000, 60, 20)
+    assert np.all(m[..., 0][noise_px] == 118)                # Frequency shows each noise event (sigma(1)) ...
+    assert not m[..., 2][noise_px].any()                     # ... LIF drops them
+    assert (m[..., 2][edge_px] > 0).mean() > min_kept        # and keeps the edge (slow edges: sparser bursts)
 
 
 def test_merged_is_the_three_channels():
