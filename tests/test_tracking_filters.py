@@ -1,0 +1,155 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+import evgrasp.tracking as tracking
+from evgrasp.events import empty_events, make_events
+from evgrasp.markers import DEFAULT_PERIODS_US
+from evgrasp.tracking import TrackerParams, run_tracker, track, transition_intervals
+from evgrasp.tracking.evidence import evidence_matrix, sliding_evidence, triangle_pdf
+from evgrasp.tracking.synth import synthetic_leds
+
+CORNERS = np.array([[60.0, 50.0], [60.0, 130.0], [170.0, 50.0], [170.0, 130.0]])
+
+
+def test_public_names_exist():
+    for name in tracking.__all__:
+        assert hasattr(tracking, name), name
+
+
+def test_triangle_hand_worked():
+    # mu = 3000, sigma = 100: base 5 sigma = [2750, 3250], height 2 / (5 sigma) = 0.004.
+    got = triangle_pdf([3000, 3125, 2900, 3250, 2700, 3249], 3000, 100)
+    want = [0.004, 0.002, 0.0024, 0.0, 0.0, 0.004 * (1 / 250)]
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-15)
+    # Unit area (a density), like the Gaussian it replaces.
+    grid = np.arange(2000, 4000, 0.25)
+    assert abs(triangle_pdf(grid, 3000, 100).sum() * 0.25 - 1.0) < 1e-6
+
+
+def test_evidence_matrix_hand_worked():
+    # Pixel (2, 1): ON 0 (sets "+"), OFF 1500 (n), ON 3000 (p), OFF 4500 (n: interval 3000),
+    # ON 6100 (p: interval 3100).  Pixel (0, 0): two events only.  Periods 3000 and 5000, sigma 100, 125.
+    ev = make_events([0, 1500, 3000, 4500, 6100, 100, 3200], [2, 2, 2, 2, 2, 0, 0], [1, 1, 1, 1, 1, 0, 0],
+                     [1, 0, 1, 0, 1, 1, 0])
+    iv = transition_intervals(ev, 4, 3)
+    assert iv["dt_us"].tolist() == [3000, 3100] and iv["t"].tolist() == [4500, 6100]
+    et = evidence_matrix(iv, ev, 0, 10_000, [3000, 5000], [100.0, 125.0], 4, 3, min_events=3)
+    assert et[0, 1, 2] == pytest.approx(0.004 + 0.004 * (1 - 100 / 250))
+    assert et[1, 1, 2] == 0.0  # 3000 us is far outside 5000 +/- 312.5
+    assert np.count_nonzero(et) == 1
+    # Window [3500, 10000): pixel (2, 1) keeps 2 events (4500, 6100) < 3 -> no evidence; with 2 it has.
+    assert evidence_matrix(iv, ev, 3500, 10_000, [3000], [100.0], 4, 3).max() == 0.0
+    # both intervals are stamped inside the window (at 4500 and 6100)
+    assert evidence_matrix(iv, ev, 3500, 10_000, [3000], [100.0], 4, 3, min_events=2)[0, 1, 2] == pytest.approx(
+        0.004 + 0.004 * 0.6)
+
+
+def test_sliding_evidence_equals_direct():
+    ev, _ = synthetic_leds(60_000, CORNERS, noise_hz=30.0, jitter_us=40.0, rng=1)
+    iv = transition_intervals(ev, 240, 180)
+    periods, sig = np.array(DEFAULT_PERIODS_US, float), 0.025 * np.array(DEFAULT_PERIODS_US, float)
+    t_ends = np.arange(10_000, 60_000, 1000)
+    got = sliding_evidence(iv, ev, t_ends, 10_000, periods, sig, 240, 180)
+    for k in [0, 7, 23, len(t_ends) - 1]:
+        want = evidence_matrix(iv, ev, t_ends[k] - 10_000, t_ends[k], periods, sig, 240, 180)
+        assert np.allclose(got[k], want, rtol=1e-9, atol=1e-15)
+        assert np.array_equal(got[k] > 0, want > 0)
+    assert got[:, :, 50, 60].max() > 0
+
+
+def errors(r, centre_fn):
+    gt = centre_fn(r.t_us)
+    return np.linalg.norm(r.xy - gt, axis=2)
+
+
+@pytest.mark.parametrize("method", ["smp", "pf"])
+def test_static_blinking_leds_tracked_within_one_pixel(method):
+    ev, cf = synthetic_leds(300_000, CORNERS, noise_hz=5.0, rng=2)
+    r = run_tracker(ev, DEFAULT_PERIODS_US, method, seed=0)
+    err = errors(r, cf)
+    assert r.xy.shape == (len(r.t_us), 4, 2)
+    assert np.all(np.isfinite(err[5:]))
+    assert np.max(err[5:]) < 1.0
+
+
+def test_moving_leds_tracked():
+    # Circular motion, radius 15 px, period 200 ms: 0.47 px/ms (< 1 px/ms, Section III-C).
+    def centres(t):
+        a = 2 * np.pi * np.asarray(t, float)[:, None] / 200_000.0
+        return CORNERS[None] + 15.0 * np.stack([np.cos(a), np.sin(a)], axis=-1)
+
+    ev, cf = synthetic_leds(400_000, centres, radius_px=2.0, noise_hz=5.0, rng=3)
+    t, xy = track(ev, DEFAULT_PERIODS_US, "smp", seed=1)
+    # An interval at t spans the previous period, and weights carry memory: the estimate lags the
+    # window centre by a few ms (docs/tracking.md).  Compare at the best lag in 0..5 ms.
+    best = min((np.linalg.norm(xy - cf(t - lag), axis=2)[20:] for lag in range(0, 5001, 500)),
+               key=lambda e: np.nanmedian(e))
+    assert np.mean(np.isfinite(best)) > 0.97
+    assert np.nanmedian(best) < 0.6 and np.nanpercentile(best, 95) < 2.0
+    assert np.nanmedian(np.linalg.norm(xy - cf(t), axis=2)) < 2.5  # lag 0: within the motion over ~4 ms
+
+
+def test_marker_leaving_and_reentering_view():
+    # LED 0 leaves through the left border at 100 ms and comes back at 200 ms (no events in between).
+    def centres(t):
+        c = np.broadcast_to(CORNERS, (len(t), 4, 2)).copy()
+        gone = (np.asarray(t) >= 100_000) & (np.asarray(t) < 200_000)
+        c[gone, 0] = np.nan
+        return c
+
+    ev, cf = synthetic_leds(300_000, centres, noise_hz=5.0, rng=4)
+    for method in ["smp", "pf"]:
+        r = run_tracker(ev, DEFAULT_PERIODS_US, method, seed=0)
+        assert np.all(np.isfinite(r.n_eff) | np.isnan(r.xy[..., 0]))  # weights never NaN where estimated
+        assert np.all((r.n_eff[np.isfinite(r.n_eff)] >= 1 - 1e-9))
+        tc = r.t_us
+        back = (tc >= 215_000)
+        err0 = np.linalg.norm(r.xy[back, 0] - CORNERS[0], axis=1)
+        assert np.all(err0 < 1.0), method  # re-locked
+        gone = (tc >= 110_000) & (tc < 195_000)
+        # While absent, marker 0 is not reported at its old place.
+        near = np.linalg.norm(r.xy[gone, 0] - CORNERS[0], axis=1) < 3.0
+        assert not np.any(near)
+        others = np.linalg.norm(r.xy[5:, 1:] - CORNERS[1:], axis=2)
+        assert np.max(others) < 1.0
+
+
+def test_no_events_gives_nan_and_no_crash():
+    t, xy = track(empty_events(), DEFAULT_PERIODS_US, t0_us=0, t1_us=50_000)
+    assert len(t) == 41 and np.all(np.isnan(xy))
+    ev = make_events([5, 9], [3, 3], [3, 3], [1, 0])
+    t, xy = track(ev, DEFAULT_PERIODS_US, t0_us=0, t1_us=20_000)
+    assert np.all(np.isnan(xy))
+
+
+def test_cycle_times():
+    ev, _ = synthetic_leds(30_000, CORNERS, rng=0)
+    t, _ = track(ev, DEFAULT_PERIODS_US, t0_us=0, t1_us=30_000)
+    # windows [k ms, k ms + 10 ms) for k = 0..20; t_us their centres.
+    assert np.array_equal(t, 5000 + 1000 * np.arange(21))
+
+
+def test_determinism_by_seed():
+    ev, _ = synthetic_leds(80_000, CORNERS, noise_hz=20.0, rng=5)
+    a = track(ev, DEFAULT_PERIODS_US, "smp", seed=7)[1]
+    b = track(ev, DEFAULT_PERIODS_US, "smp", seed=np.random.default_rng(7))[1]
+    c = track(ev, DEFAULT_PERIODS_US, "smp", seed=8)[1]
+    assert np.array_equal(a, b, equal_nan=True)
+    assert not np.array_equal(a, c, equal_nan=True)
+
+
+def test_params_validation():
+    p = TrackerParams()
+    assert (p.n_particles, p.window_ms, p.step_ms, p.min_events) == (1000, 10.0, 1.0, 3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.alpha = 2.0
+    for bad in [dict(n_particles=0), dict(window_ms=0), dict(step_ms=20.0), dict(th_eff=1.5), dict(alpha=-1),
+                dict(sigma_frac=0)]:
+        with pytest.raises(ValueError):
+            TrackerParams(**bad)
+    with pytest.raises(ValueError):
+        track(empty_events(), DEFAULT_PERIODS_US, method="kalman", t0_us=0, t1_us=1)
+    with pytest.raises(ValueError):
+        track(empty_events(), (3000, 3000, 4400, 5000), t0_us=0, t1_us=1)
