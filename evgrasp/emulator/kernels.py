@@ -12,7 +12,8 @@ Per pixel, over an interval [t0, t1] (microseconds since the first sample):
   crossings in time order, each event at its own crossing time;
 * refractory: after an event at t_e the pixel is blind until t_e + r, and then memorises
   R = w(t_e + r) (with r = 0: R moves by exactly one threshold);
-* shot-noise events (drawn outside, sorted by pixel and time) are merged in time order.
+* shot-noise events (drawn outside, sorted by pixel and time) are merged in time order; each
+  resets the pixel like a signal event, the reference memorised from the noise-free signal.
 
 An interval with t1 == t0 is a step: the input jumps; without the low-pass every crossing is
 at t0, with it y is continuous and nothing happens until time passes.
@@ -238,7 +239,8 @@ def step_interval(u1_arr, j1_arr, t0, t1,
                 buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + ts, i, pol)
                 te = ts
                 if refr <= 0.0:
-                    R = R + con if pol == 1 else R - coff
+                    # the pixel resets to the (noise-free) signal
+                    R = _w(te, u0, s, k, B, filt, d, t0)
                     ta = te
                     continue
             elif tc >= 0.0:

@@ -1,0 +1,320 @@
+"""Tests of the DVS emulator against hand-computed and brute-force references (issue 3)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import evgrasp
+import evgrasp.emulator
+from evgrasp import DVSEmulator, DVSParams
+from evgrasp.events import EVENT_DTYPE
+
+EPS = DVSParams().eps
+
+
+def lin(log_level):
+    """Linear intensity whose log(I + eps) is log_level."""
+    return np.exp(log_level) - EPS
+
+
+def const(shape, log_level):
+    return np.full(shape, lin(log_level), dtype=np.float64)
+
+
+def test_public_names_exist():
+    for mod in (evgrasp, evgrasp.emulator):
+        for name in mod.__all__:
+            assert hasattr(mod, name), name
+    assert evgrasp.DVSEmulator is evgrasp.emulator.DVSEmulator
+
+
+# ---------------------------------------------------------------- ideal pixel, analytic
+
+@pytest.mark.parametrize("c,rise,dur", [(0.2, 1.1, 1000), (0.15, 0.7, 3000), (0.3, 2.0, 777)])
+@pytest.mark.parametrize("sign", [+1, -1])
+def test_ideal_ramp_exact_count_and_times(c, rise, dur, sign):
+    """A linear log ramp of `rise` over `dur` us crosses k*c at t = dur * k*c / rise (by hand)."""
+    em = DVSEmulator(3, 2, DVSParams.ideal(c), seed=0)
+    L0 = math.log(0.5)
+    first = em.feed(1000, const((2, 3), L0))
+    assert first.shape == (0,) and first.dtype == EVENT_DTYPE
+    ev = em.feed(1000 + dur, const((2, 3), L0 + sign * rise))
+    n = int(math.floor(rise / c + 1e-9))
+    expect = 1000 + dur * c * np.arange(1, n + 1) / rise
+    assert len(ev) == 6 * n
+    for x in range(3):
+        for y in range(2):
+            e = ev[(ev["x"] == x) & (ev["y"] == y)]
+            assert np.all(np.abs(e["t"] - expect) <= 1.0)
+            assert np.all(e["p"] == (1 if sign > 0 else 0))
+            assert len(np.unique(e["t"])) == n  # several events in one interval, each its own time
+
+
+def test_ideal_ramp_independent_of_sampling():
+    """The same linear ramp fed in 1 or in many samples gives the same events."""
+    c, rise, dur = 0.2, 1.5, 2000
+    em1 = DVSEmulator(1, 1, DVSParams.ideal(c))
+    em1.feed(0, const((1, 1), 0.0))
+    ev1 = em1.feed(dur, const((1, 1), rise))
+    em2 = DVSEmulator(1, 1, DVSParams.ideal(c))
+    em2.feed(0, const((1, 1), 0.0))
+    ts = list(range(37, dur, 37)) + [dur]
+    ev2 = np.concatenate([em2.feed(t, const((1, 1), rise * t / dur)) for t in ts])
+    assert len(ev1) == len(ev2) == 7
+    assert np.all(np.abs(ev1["t"] - ev2["t"]) <= 1)
+
+
+def test_ideal_step_all_events_at_step_time():
+    em = DVSEmulator(2, 2, DVSParams.ideal(0.2))
+    em.feed(0, const((2, 2), 0.0))
+    assert len(em.feed(500, const((2, 2), 0.0))) == 0
+    ev = em.feed(500, const((2, 2), 1.3))  # same time: a step
+    assert len(ev) == 4 * 6 and np.all(ev["t"] == 500) and np.all(ev["p"] == 1)
+    ev = em.feed(800, const((2, 2), 1.3))
+    assert len(ev) == 0
+    ev = em.feed(801, const((2, 2), 0.05))  # a 1 us step down: 1.2 -> 0.05 crosses 1.0 ... 0.2
+    assert len(ev) == 4 * 5 and np.all(np.abs(ev["t"] - 801) <= 1) and np.all(ev["p"] == 0)
+
+
+def test_on_off_symmetry():
+    """Up then down by the same ramp: equal counts, mirrored times."""
+    em = DVSEmulator(1, 1, DVSParams.ideal(0.2))
+    em.feed(0, const((1, 1), 0.0))
+    on = em.feed(1000, const((1, 1), 1.1))
+    off = em.feed(2000, const((1, 1), 0.1))  # back down to 0.1: from reference 1.0, crosses 0.8..0.2
+    assert np.all(on["p"] == 1) and np.all(off["p"] == 0)
+    assert len(on) == 5 and len(off) == 4
+    # OFF crossings of 0.8, 0.6, 0.4, 0.2 on the way down from 1.1 at 1 log unit per 1000 us
+    assert np.all(np.abs(off["t"] - (1000 + (1.1 - np.array([0.8, 0.6, 0.4, 0.2])) * 1000)) <= 1)
+    # symmetric: a mirrored ramp from the start gives mirrored polarities at the same times
+    em = DVSEmulator(1, 1, DVSParams.ideal(0.2))
+    em.feed(0, const((1, 1), 0.0))
+    mirror = em.feed(1000, const((1, 1), -1.1))
+    assert np.array_equal(mirror["t"], on["t"]) and np.all(mirror["p"] == 0)
+
+
+def test_threshold_mismatch_statistics():
+    """First-crossing times of a ramp reveal each pixel's threshold: std ~ sigma_c."""
+    sigma = 0.03
+    p = DVSParams.ideal(0.2).replace(sigma_c=sigma)
+    em = DVSEmulator(50, 40, p, seed=3)
+    em.feed(0, const((40, 50), 0.0))
+    ev = em.feed(10000, const((40, 50), 1.0))  # 1e-4 log per us
+    on = ev[ev["p"] == 1]
+    first = np.full(2000, np.inf)
+    np.minimum.at(first, on["y"].astype(int) * 50 + on["x"], on["t"].astype(float))
+    c_est = first * 1e-4
+    assert abs(c_est.mean() - 0.2) < 0.004
+    assert abs(c_est.std() - sigma) < 0.003
+
+
+# ---------------------------------------------------------------- refractory
+
+def test_refractory_drops_close_events_and_resets_reference():
+    """Ramp with a crossing every 50 us, refractory 200 us: the reset is released at t_e + 200 and the
+    reference memorised there, so events come every 200 + 50 us (by hand)."""
+    p = DVSParams.ideal(0.2).replace(refractory_us=200.0)
+    em = DVSEmulator(1, 1, p)
+    em.feed(0, const((1, 1), 0.0))
+    ev = []
+    for t in range(100, 1201, 100):  # 0.004 log per us
+        ev.append(em.feed(t, const((1, 1), 0.004 * t)))
+    ev = np.concatenate(ev)
+    assert np.all(np.diff(ev["t"]) >= 200)
+    expect = 50 + 250 * np.arange(len(ev))
+    assert len(ev) == 5 and np.all(np.abs(ev["t"] - expect) <= 1)
+
+
+# ---------------------------------------------------------------- photoreceptor low-pass
+
+@pytest.mark.parametrize("i_before,i_after", [(0.1, 1.0), (0.05, 0.3), (1.0, 0.2)])
+def test_lowpass_step_delay_is_analytic(i_before, i_after):
+    """A log step of D through y' = (u - y) / tau: k-th crossing at t = -tau ln(1 - k c / D);
+    tau = 1 / (2 pi cutoff min(1, (I + eps) / i_ref)), set by the intensity after the step."""
+    c, fc = 0.2, 300.0
+    p = DVSParams.ideal(c).replace(cutoff_hz=fc)
+    em = DVSEmulator(1, 1, p)
+    f = lambda i: np.full((1, 1), i)
+    em.feed(0, f(i_before))
+    em.feed(1000, f(i_before))
+    assert len(em.feed(1000, f(i_after))) == 0  # the step itself: y is continuous
+    tau = 1e6 / (2 * math.pi * fc * min(1.0, (i_after + EPS) / p.i_ref))
+    ev = np.concatenate([em.feed(t, f(i_after)) for t in range(1500, 1000 + int(30 * tau), 500)])
+    D = math.log(i_after + EPS) - math.log(i_before + EPS)
+    n = int(abs(D) / c)
+    k = np.arange(1, n + 1)
+    expect = 1000 - tau * np.log(1 - k * c / abs(D))
+    expect = expect[expect < 1000 + 25 * tau]
+    assert len(ev) == len(expect)
+    assert np.all(ev["p"] == (1 if D > 0 else 0))
+    assert np.all(np.abs(ev["t"] - expect) <= 1)
+
+
+def test_lowpass_ramp_matches_brute_force_integration():
+    """Piecewise-linear input through the intensity-dependent low-pass: crossing times equal a
+    fine RK4 integration of y' = k (u - y) with k from each interval's mean I + eps."""
+    c, fc = 0.2, 500.0
+    p = DVSParams.ideal(c).replace(cutoff_hz=fc)
+    knots_t = np.array([0, 400, 900, 1500, 2600, 4000])
+    knots_u = np.array([math.log(0.2), math.log(0.2), math.log(0.9), math.log(0.9), math.log(0.05), math.log(0.05)])
+    em = DVSEmulator(1, 1, p)
+    ev = np.concatenate([em.feed(int(t), np.full((1, 1), lin(u))) for t, u in zip(knots_t, knots_u)])
+    # brute force
+    h = 0.05
+    y, ref, out = knots_u[0], knots_u[0], []
+    for a in range(len(knots_t) - 1):
+        t0, t1, u0, u1 = knots_t[a], knots_t[a + 1], knots_u[a], knots_u[a + 1]
+        jm = 0.5 * (math.exp(u0) + math.exp(u1))
+        k = 2 * math.pi * fc * 1e-6 * min(1.0, jm / p.i_ref)
+        du = lambda tt, yy: k * (u0 + (u1 - u0) * (tt - t0) / (t1 - t0) - yy)
+        t = float(t0)
+        while t < t1 - 1e-9:
+            k1 = du(t, y); k2 = du(t + h / 2, y + h / 2 * k1); k3 = du(t + h / 2, y + h / 2 * k2); k4 = du(t + h, y + h * k3)
+            yn = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            while yn >= ref + c:
+                out.append((t + h * (ref + c - y) / (yn - y), 1)); ref += c
+            while yn <= ref - c:
+                out.append((t + h * (ref - c - y) / (yn - y), 0)); ref -= c
+            y, t = yn, t + h
+    assert len(ev) == len(out) > 10
+    assert np.all(np.abs(ev["t"] - np.array([o[0] for o in out])) <= 1)
+    assert np.array_equal(ev["p"], np.array([o[1] for o in out], np.uint8))
+
+
+# ---------------------------------------------------------------- noise
+
+def test_leak_rate():
+    """Static scene: leak ON events per pixel per second ~ leak_rate_hz."""
+    rate, n_pix, T = 20.0, 2500, 1.0
+    p = DVSParams.ideal(0.2).replace(leak_rate_hz=rate, leak_jitter=0.1)
+    em = DVSEmulator(50, 50, p, seed=1)
+    frame = np.full((50, 50), 0.5)
+    ev = np.concatenate([em.feed(t, frame) for t in range(0, 1_000_001, 10_000)])
+    expected = rate * n_pix * T
+    assert np.all(ev["p"] == 1)
+    # per-pixel counts are floor(phase + rate_i T): total within Poisson-like bounds
+    assert abs(len(ev) - expected) < 5 * math.sqrt(expected)
+    per_pix = np.bincount(ev["y"].astype(int) * 50 + ev["x"], minlength=n_pix)
+    assert per_pix.min() >= 12 and per_pix.max() <= 28  # 20 Hz +- 10% jitter (+-4 sigma) +- 1
+
+
+@pytest.mark.parametrize("intensity", [1.0, 0.1, 0.01])
+def test_shot_noise_rate_grows_as_light_falls(intensity):
+    """Static scene: shot-noise events per pixel per second = shot_rate_hz * sqrt(i_ref / (I + eps))."""
+    rate, n_pix = 2.0, 2500
+    p = DVSParams.ideal(0.2).replace(shot_rate_hz=rate)
+    em = DVSEmulator(50, 50, p, seed=2)
+    frame = np.full((50, 50), intensity)
+    ev = np.concatenate([em.feed(t, frame) for t in range(0, 1_000_001, 5_000)])
+    expected = rate * math.sqrt(p.i_ref / (intensity + EPS)) * n_pix
+    assert abs(len(ev) - expected) < 5 * math.sqrt(expected)
+    on = np.count_nonzero(ev["p"])
+    assert abs(on - len(ev) / 2) < 5 * math.sqrt(len(ev) / 4)
+
+
+def _edge_scene(scale):
+    """(t, frame) samples: rows 0-9 static at 0.5; rows 10-19 ramp 0.1 -> 1.0 over 2 ms at 5 ms."""
+    out = []
+    for t in range(0, 30_001, 250):
+        f = np.full((20, 32), 0.5)
+        a = min(max((t - 5000) / 2000, 0.0), 1.0)
+        f[10:] = 0.1 + 0.9 * a
+        out.append((t, scale * f))
+    return out
+
+
+def test_dark_gives_fewer_later_events_and_more_noise():
+    res = {}
+    for name, scale in (("bright", 1.0), ("dark", 0.02)):
+        em = DVSEmulator(32, 20, DVSParams.davis240().replace(shot_rate_hz=2.0), seed=5)
+        ev = np.concatenate([em.feed(t, f) for t, f in _edge_scene(scale)])
+        sig = ev[(ev["y"] >= 10) & (ev["p"] == 1)]
+        noise = ev[ev["y"] < 10]
+        first = np.full(320, np.inf)
+        np.minimum.at(first, (sig["y"].astype(int) - 10) * 32 + sig["x"], sig["t"].astype(float))
+        res[name] = (len(sig), np.median(first), len(noise))
+    (nb, tb, qb), (nd, td, qd) = res["bright"], res["dark"]
+    assert nd < nb  # fewer events
+    assert td > tb  # later
+    assert qd > qb  # more noise
+
+
+# ---------------------------------------------------------------- determinism, output, errors
+
+def _random_scene(seed=0, n=40):
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(0.05, 1.0, (18, 24))
+    return [(k * 300, base * (1 + 0.5 * np.sin(k / 5 + base * 7))) for k in range(n)]
+
+
+def _run(seed, params=None):
+    em = DVSEmulator(24, 18, params or DVSParams.davis240().replace(shot_rate_hz=5.0), seed=seed)
+    return np.concatenate([em.feed(t, f) for t, f in _random_scene()])
+
+
+def test_determinism_same_seed_identical_bytes():
+    a, b = _run(7), _run(7)
+    assert len(a) > 100 and a.tobytes() == b.tobytes()
+    assert _run(8).tobytes() != a.tobytes()
+
+
+def test_reset_restarts_identically():
+    em = DVSEmulator(24, 18, DVSParams.davis240().replace(shot_rate_hz=5.0), seed=4)
+    a = np.concatenate([em.feed(t, f) for t, f in _random_scene()])
+    em.reset()
+    b = np.concatenate([em.feed(t, f) for t, f in _random_scene()])
+    assert a.tobytes() == b.tobytes()
+
+
+def test_output_sorted_dtype_and_in_range():
+    ev = _run(0)
+    assert ev.dtype == EVENT_DTYPE
+    assert np.all(np.diff(ev["t"]) >= 0)
+    assert ev["x"].max() < 24 and ev["y"].max() < 18
+    assert ev["t"].min() > 0 and ev["t"].max() <= 39 * 300
+
+
+def test_feed_log_equals_feed():
+    p = DVSParams.davis240().replace(shot_rate_hz=5.0)
+    a = _run(3, p)
+    em = DVSEmulator(24, 18, p, seed=3)
+    b = np.concatenate([em.feed_log(t, np.log(f + p.eps)) for t, f in _random_scene()])
+    assert len(a) == len(b) and np.array_equal(a["x"], b["x"]) and np.all(np.abs(a["t"] - b["t"]) <= 1)
+
+
+def test_input_frame_unchanged():
+    f = np.random.default_rng(0).uniform(0, 1, (18, 24)).astype(np.float32)
+    g = f.copy()
+    em = DVSEmulator(24, 18)
+    em.feed(0, f)
+    em.feed(100, f * 0.5)
+    assert np.array_equal(f, g)
+
+
+@pytest.mark.parametrize("bad", [
+    np.zeros((18, 25)), np.zeros((18, 24), np.int32), np.zeros(24 * 18), np.full((18, 24), -0.1),
+    np.full((18, 24), np.nan), np.full((18, 24), np.inf), [[0.0] * 24] * 18,
+])
+def test_bad_frames_raise(bad):
+    em = DVSEmulator(24, 18)
+    with pytest.raises(ValueError):
+        em.feed(0, bad)
+
+
+def test_bad_times_and_params_raise():
+    em = DVSEmulator(24, 18)
+    em.feed(100, np.ones((18, 24)))
+    with pytest.raises(ValueError, match="before the previous"):
+        em.feed(99, np.ones((18, 24)))
+    with pytest.raises(ValueError):
+        em.feed(100.5, np.ones((18, 24)))
+    for kw in (dict(c_pos=0.0), dict(c_neg=-1.0), dict(eps=0.0), dict(cutoff_hz=-1.0), dict(refractory_us=math.nan),
+               dict(sigma_c=0.2), dict(leak_rate_hz=-0.1), dict(i_ref=0.0)):
+        with pytest.raises(ValueError):
+            DVSParams(**kw)
+    with pytest.raises(ValueError):
+        DVSEmulator(0, 10)
+    with pytest.raises(ValueError):
+        DVSEmulator(10, 10, params={"c_pos": 0.2})
