@@ -147,21 +147,20 @@ def _searchsorted_left(t, values):
 def _encode_kernel(t, x, y, i0s, i1s, t0s, dur_us, lut, step, threshold, inv_tau, c_f, c_s, c_l, out):
     """Encode windows k = 0..N-1 (events i0s[k]:i1s[k], start t0s[k], length dur_us) into out (N, H, W, C).
 
-    out must be zero-filled: only pixels with events in a window are written.
+    t must be sorted.  out must be zero-filled: only pixels with events in a window are written.
     c_f, c_s, c_l: output channel of Frequency, SAE, LIF, or -1 to skip it.
     Returns the number of events outside the H x W sensor (skipped).
     """
     n_win, height, width = out.shape[0], out.shape[1], out.shape[2]
     n_pix = height * width
-    # per-pixel state, reset lazily: stamp[q] == k + 1 once pixel q has an event in window k
-    stamp = np.zeros(n_pix, np.int64)
+    # Per-pixel state, one row per pixel for locality: [stamp, count, latest t, firings];
+    # reset lazily: stamp == k + 1 once the pixel has had an event in window k.
+    st = np.zeros((n_pix, 4), np.int64)
+    v = np.zeros(n_pix, np.float64)  # LIF membrane potential (its last update is the latest t: t is sorted)
     touched = np.empty(n_pix, np.int64)
-    count = np.zeros(n_pix, np.int32)
-    last = np.zeros(n_pix, np.int64)
-    v = np.zeros(n_pix, np.float64)
-    t_last = np.zeros(n_pix, np.int64)
-    fires = np.zeros(n_pix, np.int32)
     two_t = 2 * dur_us
+    first_fires = 1 if step > threshold else 0
+    first_v = 0.0 if step > threshold else step
     bad = 0
     for k in range(n_win):
         t0 = t0s[k]
@@ -174,45 +173,38 @@ def _encode_kernel(t, x, y, i0s, i1s, t0s, dur_us, lut, step, threshold, inv_tau
                 continue
             ti = np.int64(t[i])
             q = yi * width + xi
-            if stamp[q] != k + 1:
-                stamp[q] = k + 1
+            if st[q, 0] != k + 1:
+                # first event of the window at this pixel; LIF starts from v = 0
+                st[q, 0] = k + 1
+                st[q, 1] = 1
+                st[q, 2] = ti
+                st[q, 3] = first_fires
+                v[q] = first_v
                 touched[n_touched] = q
                 n_touched += 1
-                count[q] = 1
-                last[q] = ti
-                # LIF: the first event of the window starts from v = 0
-                t_last[q] = ti
-                if step > threshold:
-                    fires[q] = 1
-                    v[q] = 0.0
-                else:
-                    fires[q] = 0
-                    v[q] = step
                 continue
-            count[q] += 1
-            if ti > last[q]:
-                last[q] = ti
+            st[q, 1] += 1
             if c_l >= 0:
                 vv = v[q]
                 if vv > 0.0:
-                    vv *= math.exp((t_last[q] - ti) * inv_tau)
+                    vv *= math.exp((st[q, 2] - ti) * inv_tau)
                 vv += step
-                t_last[q] = ti
                 if vv > threshold:
-                    fires[q] += 1
+                    st[q, 3] += 1
                     vv = 0.0
                 v[q] = vv
+            st[q, 2] = ti
         for j in range(n_touched):
             q = touched[j]
             r = q // width
             c = q - r * width
             if c_f >= 0:
-                out[k, r, c, c_f] = lut[min(count[q], 255)]
+                out[k, r, c, c_f] = lut[min(st[q, 1], 255)]
             if c_s >= 0:
                 # round half up of 255 (t_p - t0) / T, exact: floor((510 (t_p - t0) + T) / 2T)
-                out[k, r, c, c_s] = (510 * (last[q] - t0) + dur_us) // two_t
+                out[k, r, c, c_s] = (510 * (st[q, 2] - t0) + dur_us) // two_t
             if c_l >= 0:
-                out[k, r, c, c_l] = lut[min(fires[q], 255)]
+                out[k, r, c, c_l] = lut[min(st[q, 3], 255)]
     return bad
 
 
