@@ -191,7 +191,9 @@ class SmoothParams:
     (eq. 11); the estimate is the weighted mean.  Defaults: image motion stays
     under 1 px/ms (Section III-C) and changes slowly over the motion period, so
     0.05 px/ms per cycle of acceleration; sigma_obs_px 1 px is the tracked-LED
-    accuracy.
+    accuracy.  max_gap_cycles: estimates further than this many cycles from any
+    observation of the point are NaN (the filter bridges short tracking dropouts,
+    not long ones); None bridges everything.
     """
 
     n_particles: int = 300
@@ -200,8 +202,11 @@ class SmoothParams:
     init_pos_px: float = 1.0
     init_vel_px: float = 0.5
     resample_eff: float = 0.5
+    max_gap_cycles: int | None = 25
 
     def __post_init__(self):
+        if self.max_gap_cycles is not None and self.max_gap_cycles < 0:
+            raise ValueError(f"max_gap_cycles must be >= 0 or None, got {self.max_gap_cycles}")
         if self.n_particles < 2:
             raise ValueError(f"n_particles must be at least 2, got {self.n_particles}")
         if min(self.sigma_obs_px, self.init_pos_px) <= 0 or min(self.sigma_accel_px, self.init_vel_px) < 0:
@@ -227,13 +232,28 @@ def smooth_tracks(xy, params: SmoothParams = SmoothParams(), seed=0, two_pass: b
     rng = np.random.default_rng(seed)
     m_f, v_f = _particle_filter(z, params, rng)
     if not two_pass:
-        return m_f
+        return _mask_gaps(m_f, z, params.max_gap_cycles)
     m_b, v_b = _particle_filter(z[::-1], params, rng)
     m_b, v_b = m_b[::-1], v_b[::-1]
     with np.errstate(invalid="ignore", divide="ignore"):
         w_f = np.where(np.isfinite(m_f[..., 0]), 1.0 / np.maximum(v_f, 1e-12), 0.0)
         w_b = np.where(np.isfinite(m_b[..., 0]), 1.0 / np.maximum(v_b, 1e-12), 0.0)
         out = (np.nan_to_num(m_f) * w_f[..., None] + np.nan_to_num(m_b) * w_b[..., None]) / (w_f + w_b)[..., None]
+    return _mask_gaps(out, z, params.max_gap_cycles)
+
+
+def _mask_gaps(est: np.ndarray, z: np.ndarray, max_gap: int | None) -> np.ndarray:
+    """NaN where the nearest observation of a point is more than ``max_gap`` cycles away."""
+    if max_gap is None:
+        return est
+    C = z.shape[0]
+    obs = np.all(np.isfinite(z), axis=-1)  # (C, P)
+    k = np.arange(C)[:, None]
+    last = np.maximum.accumulate(np.where(obs, k, -(10 ** 9)), axis=0)
+    nxt = np.minimum.accumulate(np.where(obs, k, 10 ** 9)[::-1], axis=0)[::-1]
+    far = np.minimum(k - last, nxt - k) > max_gap
+    out = est.copy()
+    out[far] = np.nan
     return out
 
 

@@ -200,3 +200,14 @@ def test_corner_error():
     a = np.zeros((4, 2))
     b = a + np.array([3.0, 4.0])
     assert corner_error_px(a, b) == pytest.approx(5.0)
+
+
+def test_smoothing_leaves_long_gaps_empty():
+    rng = np.random.default_rng(9)
+    z = np.full((300, 1, 2), 50.0) + rng.normal(0, 0.5, (300, 1, 2))
+    z[100:200] = np.nan  # 100 missing cycles
+    s = smooth_tracks(z, SmoothParams(max_gap_cycles=25), seed=0)
+    far = np.abs(np.arange(100, 200) - 99.5) > 0  # every missing cycle
+    dist = np.minimum(np.arange(100, 200) - 99, 200 - np.arange(100, 200))
+    np.testing.assert_array_equal(np.isnan(s[100:200, 0, 0]), far & (dist > 25))
+    assert np.isfinite(smooth_tracks(z, SmoothParams(max_gap_cycles=None), seed=0)).all()

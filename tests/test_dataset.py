@@ -1,0 +1,254 @@
+"""Tests for evgrasp.dataset on tiny synthetic episodes written in the episode layout (evgrasp.io)."""
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+import evgrasp.dataset as ds
+from evgrasp.annotate import parallelogram_to_rectangle
+from evgrasp.camera import DAVIS240, project
+from evgrasp.dataset import DatasetParams, GraspFrames, build, make_splits, sync_times
+from evgrasp.encode import merged
+from evgrasp.events import concat_events, make_events
+from evgrasp.io import EpisodeWriter, StepInfo
+from evgrasp.markers import DEFAULT_PERIODS_US, grasp_to_corners
+from evgrasp.tracking.filters import TrackerParams
+from evgrasp.tracking.synth import synthetic_leds
+
+T_US = 200_000  # motion period of the synthetic arm
+STEPS = (StepInfo("led_good", 0, 400_000, "bright", "good"), StepInfo("led_bad", 450_000, 850_000, "bright", "bad"),
+         StepInfo("object_dark", 900_000, 1_300_000, "dark", None),
+         StepInfo("object_bright", 1_350_000, 1_750_000, "bright", None))
+DURATION_US = 1_750_000
+FAST = DatasetParams(tracker=TrackerParams(n_particles=200), k_folds=3)
+
+
+def _pose(t_us, phase):
+    """World-from-camera (..., 4, 4): the camera 0.35 m above the table, looking down, swaying with period T."""
+    w = 2 * np.pi * np.asarray(t_us, dtype=np.float64) / T_US + phase
+    yaw, tilt = 0.05 * np.sin(w + 1.0), 0.04 * np.cos(w)
+    P = np.zeros(np.shape(w) + (4, 4))
+    for idx in np.ndindex(np.shape(w)):
+        cz, sz, cx, sx = np.cos(yaw[idx]), np.sin(yaw[idx]), np.cos(tilt[idx]), np.sin(tilt[idx])
+        Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+        Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+        P[idx][:3, :3] = Rz @ Rx @ np.diag([1.0, -1.0, -1.0])
+        P[idx][:3, 3] = [0.005 * np.sin(w[idx]), 0.003 * np.cos(w[idx]), 0.35]
+        P[idx][3, 3] = 1
+    return P
+
+
+def _world_rect(cx, cy, w, h, th):
+    c = grasp_to_corners(np.array([cx, cy, w, h, th]))
+    return np.column_stack([c, np.zeros(4)])
+
+
+def write_episode(path, name, seed):
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0, 2 * np.pi)
+    K = DAVIS240.K
+    good = _world_rect(0.0, 0.0, 0.04, 0.03, rng.uniform(0, 180))
+    bad = _world_rect(0.015, -0.01, 0.05, 0.02, rng.uniform(0, 180))
+    extra = _world_rect(-0.01, 0.01, 0.03, 0.02, rng.uniform(0, 180))
+    grasps_world = np.stack([good, extra, bad])
+    layouts = {"good": good, "bad": bad}
+    chunks = []
+    for s in STEPS:
+        dur = s.t_end_us - s.t_start_us
+        if s.leds:
+            def centres(tt, s=s):
+                P = _pose(np.atleast_1d(tt) + s.t_start_us, phase)
+                return np.stack([project(layouts[s.leds], p, K)[0] for p in P])
+            ev, _ = synthetic_leds(dur, centres, DEFAULT_PERIODS_US, radius_px=1.5, noise_hz=0.5, rng=rng)
+        else:  # the object's outline: events along the projected footprint
+            tt = np.sort(rng.integers(0, dur, 20 * dur // 1000))
+            P = _pose(tt + s.t_start_us, phase)
+            u = rng.uniform(0, 4, tt.size)
+            side = np.floor(u).astype(int)
+            poly = _world_rect(0.0, 0.0, 0.03, 0.02, 30.0)[[0, 1, 3, 2, 0]]
+            pts = poly[side] + (u - side)[:, None] * (poly[side + 1] - poly[side])
+            uv = np.stack([project(p, q, K)[0] for p, q in zip(pts, P)])
+            ev = make_events(tt, np.clip(np.round(uv[:, 0]), 0, 239), np.clip(np.round(uv[:, 1]), 0, 179),
+                             rng.integers(0, 2, tt.size))
+        ev = ev.copy()
+        ev["t"] += s.t_start_us
+        chunks.append(ev)
+    t_gt = np.arange(0, DURATION_US, 1000, dtype=np.int64)
+    pose = _pose(t_gt, phase)
+    led_px = np.full((t_gt.size, 4, 2), np.nan)
+    for s in STEPS:
+        if s.leds:
+            m = (t_gt >= s.t_start_us) & (t_gt < s.t_end_us)
+            led_px[m] = np.stack([project(layouts[s.leds], p, K)[0] for p in pose[m]])
+    grasps_px = np.stack([project(grasps_world, p, K)[0] for p in pose])
+    attrs = {"config": {"rig": {"motion_period_s": T_US / 1e6}}, "object": name, "episode_id": path.stem, "seed": seed}
+    with EpisodeWriter(path, width=240, height=180, K=K, attrs=attrs) as w:
+        w.add_events(concat_events(chunks))
+        w.set_steps(STEPS)
+        w.set_group("gt", {"t_us": t_gt, "cam_pose": pose, "led_px": led_px, "led_visible": np.isfinite(led_px[..., 0]),
+                           "grasps_px": grasps_px})
+        w.set_group("scene", {"led_world/good": good, "led_world/bad": bad,
+                              "led_period_us": np.asarray(DEFAULT_PERIODS_US, dtype=np.int64),
+                              "grasps_world": grasps_world, "grasps_good": np.array([True, True, False])})
+        w.close(DURATION_US)
+    return {"pose_phase": phase, "good": good, "bad": bad, "grasps_world": grasps_world}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds")
+    eps = root / "episodes"
+    eps.mkdir()
+    truth = {}
+    for i, name in enumerate(("box_a", "mug_b", "cyl_c")):
+        truth[f"{name}-00"] = write_episode(eps / f"{name}-00.h5", name, seed=i)
+    out = root / "out"
+    build(eps, out, FAST, seed=0, progress=False)
+    return root, eps, out, truth
+
+
+def test_all_names_exist():
+    for name in ds.__all__:
+        assert hasattr(ds, name), name
+
+
+def test_sync_times_same_phase_central_period():
+    led = StepInfo("led_good", 1000, 401_000, "bright", "good")  # middle 201_000: period [101_000, 301_000)
+    got = sync_times([1_350_000, 1_400_500, 1_101_000, 1_300_999], led, 200_000)
+    np.testing.assert_array_equal(got, [150_000, 200_500, 101_000, 300_999])
+    assert np.all(np.mod(np.array([1_350_000, 1_400_500, 1_101_000, 1_300_999]) - got, 200_000) == 0)
+    # a step shorter than the period: phases outside it have no LED time
+    short = StepInfo("x", 150_000, 300_000, "bright", "good")
+    assert sync_times([1_100_000], short, 200_000)[0] == -1 and sync_times([1_160_000], short, 200_000)[0] == 160_000
+
+
+def test_frames_and_labels_consistent(built):
+    root, eps, out, truth = built
+    K = DAVIS240.K
+    with h5py.File(out / "dataset.h5", "r") as f:
+        assert f.attrs["format_version"] == ds.FORMAT_VERSION
+        assert json.loads(f.attrs["params"])["k_folds"] == 3
+        episodes = [e.decode() if isinstance(e, bytes) else e for e in f["episodes"][()]]
+        objects = [o.decode() if isinstance(o, bytes) else o for o in f["objects"][()]]
+        N = f["frames/t0_us"].shape[0]
+        assert N == 3 * 2 * 20  # 3 episodes x 2 object-only steps x 400 ms / 20 ms
+        assert f["frames/merged"].shape == (N, 180, 240, 3) and f["frames/merged"].chunks == (1, 180, 240, 3)
+        t0, t1 = f["frames/t0_us"][()], f["frames/t1_us"][()]
+        np.testing.assert_array_equal(t1 - t0, 20_000)
+        light = f["frames/lighting"][()]
+        np.testing.assert_array_equal(light, np.where(t0 >= 1_350_000, 1, 0))
+        ep_idx, obj_idx = f["frames/episode"][()], f["frames/object"][()]
+        for e, eid in enumerate(episodes):
+            sel = ep_idx == e
+            assert objects[obj_idx[sel][0]] == eid.split("-")[0] and np.all(obj_idx[sel] == obj_idx[sel][0])
+            tr = truth[eid]
+            starts = np.concatenate([np.arange(s.t_start_us, s.t_end_us - 20_000 + 1, 20_000) for s in STEPS[2:]])
+            np.testing.assert_array_equal(t0[sel], starts)
+            # ground-truth labels at the window centre, computed independently here
+            tc = starts + 10_000
+            P = _pose(tc, tr["pose_phase"])
+            for layout in ("good", "bad"):
+                want = np.stack([parallelogram_to_rectangle(project(tr[layout], p, K)[0]) for p in P])
+                np.testing.assert_allclose(f[f"grasps/gt/{layout}"][sel], want, atol=1e-3)
+            want_multi = np.stack([parallelogram_to_rectangle(project(tr["grasps_world"], p, K)[0]) for p in P])
+            np.testing.assert_allclose(f["grasps/gt/multi"][sel][:, :3], want_multi, atol=1e-3)
+            np.testing.assert_array_equal(f["grasps/gt/multi_good"][sel][:, :3], [[True, True, False]] * sel.sum())
+            # tracked labels: close to the ground truth on these clean synthetic streams
+            for name in ("good", "bad", "multi"):
+                err = np.linalg.norm(f[f"grasps/tracked/{name}"][sel] - f[f"grasps/gt/{name}"][sel], axis=-1)
+                assert np.isfinite(err).mean() > 0.9 and np.nanmedian(err) < 2.0, (eid, name)
+        # a frame equals the encoding of its window, recomputed from the episode's events
+        from evgrasp.io import EpisodeFile
+        j = int(np.flatnonzero(ep_idx == 1)[7])
+        with EpisodeFile(eps / f"{episodes[1]}.h5") as ep:
+            ev = ep.events(int(t0[j]), int(t1[j]))
+        np.testing.assert_array_equal(f["frames/merged"][j], merged(ev, int(t0[j]), int(t1[j]), 240, 180))
+
+
+def _check_splits(sp, objects):
+    n = len(objects)
+    for name in ("image_wise", "object_wise"):
+        folds = sp[name]["folds"]
+        allidx = np.concatenate([np.asarray(x, dtype=int) for x in folds])
+        assert sorted(allidx.tolist()) == list(range(n)), name  # disjoint and covering
+    for fold in sp["object_wise"]["folds"]:
+        test = np.zeros(n, bool)
+        test[fold] = True
+        assert not set(np.asarray(objects)[test]) & set(np.asarray(objects)[~test])
+
+
+def test_splits_disjoint_covering_objects_apart(built):
+    root, eps, out, truth = built
+    sp = json.loads((out / "splits.json").read_text())
+    assert sp["seed"] == 0 and sp["image_wise"]["k"] == 3 and sp["object_wise"]["k"] == 3
+    with h5py.File(out / "dataset.h5", "r") as f:
+        objects = f["frames/object"][()]
+    _check_splits(sp, objects)
+    rng = np.random.default_rng(0)
+    objs = rng.integers(0, 11, 500)
+    s1 = make_splits(objs, k=5, seed=3)
+    _check_splits(s1, objs)
+    assert s1 == make_splits(objs, k=5, seed=3) and s1 != make_splits(objs, k=5, seed=4)
+    sizes = [len(x) for x in s1["image_wise"]["folds"]]
+    assert max(sizes) - min(sizes) <= 1
+    assert make_splits(np.array(["a", "b"] * 5), k=5, seed=0)["object_wise"]["k"] == 2
+
+
+def test_resume_and_overwrite(built, monkeypatch):
+    root, eps, out, truth = built
+    cache = sorted((out / "cache").glob("*.h5"))
+    assert len(cache) == 3
+    mtimes = [c.stat().st_mtime_ns for c in cache]
+    calls = []
+    real = ds.process_episode
+    monkeypatch.setattr(ds, "process_episode", lambda *a, **k: calls.append(a) or real(*a, **k))
+    build(eps, out, FAST, seed=0, progress=False)  # everything cached: nothing recomputed
+    assert calls == [] and [c.stat().st_mtime_ns for c in cache] == mtimes
+    cache[1].unlink()  # an interrupted build: one episode missing
+    build(eps, out, FAST, seed=0, progress=False)
+    assert len(calls) == 1 and calls[0][0].stem == cache[1].stem
+    with pytest.raises(ValueError, match="overwrite"):
+        build(eps, out, FAST, seed=1, progress=False)
+    assert not list((out / "cache").glob("*.tmp")) and not (out / "dataset.h5.tmp").exists()
+
+
+def test_overwrite_rebuilds(built, tmp_path):
+    root, eps, out, truth = built
+    import shutil
+    out2 = tmp_path / "copy"
+    shutil.copytree(out, out2)
+    p = DatasetParams(window_ms=40.0, stride_ms=40.0, tracker=TrackerParams(n_particles=200), k_folds=3)
+    build(eps, out2, p, seed=0, overwrite=True, progress=False)
+    with h5py.File(out2 / "dataset.h5", "r") as f:
+        assert f["frames/t0_us"].shape[0] == 3 * 2 * 10
+        assert json.loads(f.attrs["params"])["window_ms"] == 40.0
+
+
+def test_torch_dataset(built):
+    root, eps, out, truth = built
+    with h5py.File(out / "dataset.h5", "r") as f:
+        N = f["frames/t0_us"].shape[0]
+        light = f["frames/lighting"][()]
+        multi = f["grasps/gt/multi"][()]
+    tr = GraspFrames(out, "object_wise", fold=1, subset="train")
+    te = GraspFrames(out, "object_wise", fold=1, subset="test")
+    assert len(tr) + len(te) == N and not set(tr.indices) & set(te.indices)
+    img, tgt = te[3]
+    assert img.shape == (3, 180, 240) and img.dtype.is_floating_point and 0 <= img.min() and img.max() <= 1
+    j = tgt["index"]
+    np.testing.assert_allclose(tgt["corners"].numpy(), multi[j, :2], atol=1e-6)  # the two good grasps
+    dark = GraspFrames(out, "image_wise", fold=0, subset="test", source="tracked", lighting="dark")
+    assert len(dark) and np.all(light[dark.indices] == 0)
+    with pytest.raises(ValueError, match="fold"):
+        GraspFrames(out, "object_wise", fold=7)
+
+
+def test_validate_and_figures(built, tmp_path):
+    root, eps, out, truth = built
+    res = ds.annotation_errors(out)
+    assert res["n_frames"] == 120 and res["cycles"]["single_good"]["median_px"] < 2.0
+    files = ds.write_figures(out, tmp_path / "fig", n_objects=2)
+    assert [p.name for p in files] == ["annotations_good.png", "annotations_bad.png", "annotations_multi.png",
+                                       "encodings_strip.png"]
+    assert all(p.stat().st_size > 1000 for p in files)
