@@ -3,7 +3,8 @@
 A synthetic DAVIS240 stream (a vertical edge sweeping the sensor plus uniform
 noise, sorted by time) is encoded into 20 ms windows with
 :func:`evgrasp.encode.encode_windows` (the dataset builder's path) and with the
-single-window functions; prints million events per second, one thread.
+single-window functions; prints million events per second, one thread, from the
+best wall-clock time and from the best CPU time of several runs.
 """
 from __future__ import annotations
 
@@ -31,14 +32,19 @@ def moving_edge_stream(n_events: int, rate_mev_s: float, width: int, height: int
     return make_events(t, x, y, rng.integers(0, 2, n_events), sort=False)
 
 
-def _best(fn, repeats: int) -> float:
+def _best(fn, repeats: int) -> tuple[float, float]:
+    """Best wall-clock and best CPU (process) seconds of ``fn()`` over ``repeats`` runs.
+
+    CPU time leaves out the time the process waited for a core (on a shared machine).
+    """
     fn()  # load the compiled kernel
-    best = float("inf")
+    wall = cpu = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu
 
 
 def bench(n_events: int = 4_000_000, rate_mev_s: float = 2.0, repeats: int = 3) -> dict:
@@ -52,15 +58,17 @@ def bench(n_events: int = 4_000_000, rate_mev_s: float = 2.0, repeats: int = 3) 
     n_used = int(hi - lo)
     out = {"events": n_used, "windows": len(starts), "events_per_window": n_used / max(len(starts), 1)}
     for name in E.ENCODINGS:
-        dt = _best(lambda: E.encode_windows(ev, starts, params.window_us, w, h, name, params.lif), repeats)
-        out[f"batch_{name}_mev_s"] = n_used / dt / 1e6
+        wall, cpu = _best(lambda: E.encode_windows(ev, starts, params.window_us, w, h, name, params.lif), repeats)
+        out[f"batch_{name}_mev_s"] = n_used / wall / 1e6
+        out[f"batch_{name}_cpu_mev_s"] = n_used / cpu / 1e6
     # single-window API on one 20 ms slice (includes the per-call sortedness check and allocation)
     s0 = int(starts[len(starts) // 2])
     sl = ev[np.searchsorted(ev["t"], s0):np.searchsorted(ev["t"], s0 + params.window_us)]
     fns = {"frequency": E.frequency, "sae": E.sae, "lif": E.lif, "merged": E.merged}
     for name, fn in fns.items():
-        dt = _best(lambda: fn(sl, s0, s0 + params.window_us, w, h), repeats * 5)
-        out[f"single_{name}_mev_s"] = len(sl) / dt / 1e6
+        wall, cpu = _best(lambda: fn(sl, s0, s0 + params.window_us, w, h), repeats * 5)
+        out[f"single_{name}_mev_s"] = len(sl) / wall / 1e6
+        out[f"single_{name}_cpu_mev_s"] = len(sl) / max(cpu, 1e-9) / 1e6
     return out
 
 
@@ -76,9 +84,9 @@ def main(argv=None):
           f"240x180, one thread")
     for mode in ("batch", "single"):
         label = "encode_windows" if mode == "batch" else "single-window functions"
-        print(f"{label}:")
+        print(f"{label:24s} M events/s (wall)  M events/s (CPU time)")
         for name in E.ENCODINGS:
-            print(f"  {name:9s} {r[f'{mode}_{name}_mev_s']:8.1f} M events/s")
+            print(f"  {name:22s} {r[f'{mode}_{name}_mev_s']:17.1f}  {r[f'{mode}_{name}_cpu_mev_s']:21.1f}")
 
 
 if __name__ == "__main__":
