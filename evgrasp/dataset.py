@@ -38,6 +38,7 @@ from evgrasp.annotate import (
 from evgrasp.encode import EncodeParams, LIFParams, merged_windows, window_starts
 from evgrasp.io import EpisodeFile
 from evgrasp.tracking.filters import TrackerParams, track
+from evgrasp.tracking.sync import SyncParams, aligned_windows, pick_boundaries, step_offset_us
 
 __all__ = [
     "FORMAT_VERSION", "SOURCES", "DatasetParams", "process_episode", "make_splits", "build",
@@ -58,6 +59,8 @@ class DatasetParams:
     window_ms, stride_ms: frame windows over the object-only steps (Section IV-A: 20 ms).
     track_method: "smp" (the paper's filter) or "pf" (the general particle filter).
     tracker: the tracker's constants (None: the paper's, :class:`evgrasp.tracking.filters.TrackerParams`).
+    sync: the by-eye step-boundary error and motion-period error of the synchronisation
+    (:class:`evgrasp.tracking.sync.SyncParams`); boundaries are drawn once per episode from the seed.
     smooth_leds: particle-filter smoothing of each LED step's tracked trajectories, on the
     tracker's own 1 ms time base, before they are mapped onto the object-only steps (it
     also bridges dropouts of up to ``max_gap_cycles``); None keeps the raw tracks.
@@ -72,6 +75,7 @@ class DatasetParams:
     stride_ms: float = 20.0
     track_method: str = "smp"
     tracker: TrackerParams | None = None
+    sync: SyncParams = SyncParams()
     smooth_leds: SmoothParams | None = SmoothParams()
     multi: MultiGraspParams = MultiGraspParams(smooth_leds=None)
     k_folds: int = 5
@@ -113,20 +117,19 @@ def motion_period_us(ep: EpisodeFile) -> int:
     return int(round(float(T) * 1e6))
 
 
-def sync_times(t_us, led_step, period_us: int) -> np.ndarray:
-    """Object-step times -> times in an LED step with the same motion phase (Section II-B, eq. 1).
+def sync_times(t_us, n, windows_us, led_index: int, obj_index: int, period_us: float) -> np.ndarray:
+    """Object-step times -> LED-step times of the same motion phase (Section II-B, eq. 1).
 
-    The motion is periodic with period T, so t and t - n·T show the same view.
-    Eq. (1) picks n from the step's end; here n puts t - n·T in the period
-    centred on the LED step's middle, [m - T/2, m + T/2), which keeps it away
-    from both step boundaries (where the tracker is still locking on, and where
-    its 10 ms window runs out).  Returns int64 µs, -1 where that time falls
-    outside the step (a step shorter than T).
+    n, windows_us: :func:`evgrasp.tracking.sync.aligned_windows` of the (picked) step ends.
+    A time t of the object-only step maps to t - (n_led - n_obj)·T
+    (:func:`evgrasp.tracking.sync.step_offset_us`), then, since the object step
+    lasts several periods, is wrapped by multiples of T into the LED step's
+    aligned period [w0, w1).  Returns (len(t),) int64 µs.
     """
     t = np.asarray(t_us, dtype=np.int64)
-    lo = (led_step.t_start_us + led_step.t_end_us) // 2 - period_us // 2
-    t_led = lo + np.mod(t - lo, period_us)
-    return np.where((t_led >= led_step.t_start_us) & (t_led < led_step.t_end_us), t_led, -1)
+    off = step_offset_us(n, led_index, obj_index, period_us)  # maps LED-step times onto the object step
+    w0 = float(windows_us[led_index][0])
+    return np.round(w0 + np.mod(t - off - w0, float(period_us))).astype(np.int64)
 
 
 # ----------------------------------------------------------------------------- one episode
@@ -163,7 +166,7 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
     (corner errors of tracked against ground truth); "episode_id", "object".
     """
     ss = _episode_seed(seed, Path(path).stem)
-    track_seed, multi_seed = (int(s) for s in ss.generate_state(2))
+    track_seed, multi_seed, sync_seed = (int(s) for s in ss.generate_state(3))
     with EpisodeFile(path) as ep:
         eid, obj = _episode_id(ep), str(ep.attrs.get("object", Path(path).stem))
         W, H, K = ep.width, ep.height, ep.K
@@ -177,6 +180,11 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
         steps = ep.steps
         led_steps = {s.leds: s for s in steps if s.leds in ("good", "bad")}
         obj_steps = [s for s in steps if not s.leds]
+        # the synchronisation (eq. 1) from step ends picked by eye, with the (possibly imprecise) period
+        T_used = T + params.sync.period_error_us
+        picked = pick_boundaries(steps, params.sync.pick_sigma_ms, sync_seed)
+        n_sync, win_sync = aligned_windows(picked[:, 1], T_used)
+        index = {s.name: i for i, s in enumerate(steps)}
         if set(led_steps) != {"good", "bad"} or not obj_steps:
             raise ValueError(f"{path}: needs a good and a bad LED step and object-only steps, got {[s.name for s in steps]}")
         # 1) track the LEDs of each LED step (Section III)
@@ -200,12 +208,10 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             gi = _nearest_rows(gt_t, t_cyc)
             leds, leds_raw = {}, {}
             for layout in ("good", "bad"):
-                t_led = sync_times(t_cyc, led_steps[layout], T)
+                t_led = sync_times(t_cyc, n_sync, win_sync, index[led_steps[layout].name], index[s.name], T_used)
                 for dst, src in ((leds, smoothed), (leds_raw, tracked)):
                     tc, xy = src[layout]
-                    xy_led = lookup_cycles(tc, xy, t_led)
-                    xy_led[t_led < 0] = np.nan
-                    dst[layout] = xy_led
+                    dst[layout] = lookup_cycles(tc, xy, t_led)
             # 3) single grasps: tracked and ground truth, reshaped (Section IV-B)
             single = {"tracked": {}, "gt": {}}
             for layout in ("good", "bad"):

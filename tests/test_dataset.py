@@ -1,4 +1,5 @@
 """Tests for evgrasp.dataset on tiny synthetic episodes written in the episode layout (evgrasp.io)."""
+import dataclasses
 import json
 
 import h5py
@@ -14,6 +15,7 @@ from evgrasp.events import concat_events, make_events
 from evgrasp.io import EpisodeWriter, StepInfo
 from evgrasp.markers import DEFAULT_PERIODS_US, grasp_to_corners
 from evgrasp.tracking.filters import TrackerParams
+from evgrasp.tracking.sync import SyncParams
 from evgrasp.tracking.synth import synthetic_leds
 
 T_US = 200_000  # motion period of the synthetic arm
@@ -21,7 +23,7 @@ STEPS = (StepInfo("led_good", 0, 400_000, "bright", "good"), StepInfo("led_bad",
          StepInfo("object_dark", 900_000, 1_300_000, "dark", None),
          StepInfo("object_bright", 1_350_000, 1_750_000, "bright", None))
 DURATION_US = 1_750_000
-FAST = DatasetParams(tracker=TrackerParams(n_particles=200), k_folds=3)
+FAST = DatasetParams(tracker=TrackerParams(n_particles=200), k_folds=3, sync=SyncParams(pick_sigma_ms=0.0))
 
 
 def _pose(t_us, phase):
@@ -113,14 +115,19 @@ def test_all_names_exist():
         assert hasattr(ds, name), name
 
 
-def test_sync_times_same_phase_central_period():
-    led = StepInfo("led_good", 1000, 401_000, "bright", "good")  # middle 201_000: period [101_000, 301_000)
-    got = sync_times([1_350_000, 1_400_500, 1_101_000, 1_300_999], led, 200_000)
-    np.testing.assert_array_equal(got, [150_000, 200_500, 101_000, 300_999])
-    assert np.all(np.mod(np.array([1_350_000, 1_400_500, 1_101_000, 1_300_999]) - got, 200_000) == 0)
-    # a step shorter than the period: phases outside it have no LED time
-    short = StepInfo("x", 150_000, 300_000, "bright", "good")
-    assert sync_times([1_100_000], short, 200_000)[0] == -1 and sync_times([1_160_000], short, 200_000)[0] == 160_000
+def test_sync_times_hand_worked():
+    # steps ending at 400, 850, 1300, 1750 ms; T = 200 ms.  Eq. (1): n = ceil((1750 - end)/200) = 7, 5, 3, 0;
+    # aligned windows end at 350, 750, 1150, 1750 ms.  An object-step time t (step 3) maps to the LED step 0
+    # by t - (7 - 0)·200 ms, wrapped into [150, 350) ms.
+    from evgrasp.tracking.sync import aligned_windows
+    n, win = aligned_windows([400_000, 850_000, 1_300_000, 1_750_000], 200_000)
+    np.testing.assert_array_equal(n, [7, 5, 3, 0])
+    t = np.array([1_550_000, 1_400_500, 1_749_999, 1_350_000])
+    got = sync_times(t, n, win, 0, 3, 200_000)
+    np.testing.assert_array_equal(got, [150_000, 200_500, 349_999, 150_000])
+    assert np.all((got >= 150_000) & (got < 350_000)) and np.all(np.mod(t - got, 200_000) == 0)
+    # the bad-LED step (index 1), aligned period [550, 750) ms, seen from object_dark (index 2)
+    np.testing.assert_array_equal(sync_times([900_000, 1_299_000], n, win, 1, 2, 200_000), [700_000, 699_000])
 
 
 def test_frames_and_labels_consistent(built):
@@ -218,7 +225,7 @@ def test_overwrite_rebuilds(built, tmp_path):
     import shutil
     out2 = tmp_path / "copy"
     shutil.copytree(out, out2)
-    p = DatasetParams(window_ms=40.0, stride_ms=40.0, tracker=TrackerParams(n_particles=200), k_folds=3)
+    p = dataclasses.replace(FAST, window_ms=40.0, stride_ms=40.0)
     build(eps, out2, p, seed=0, overwrite=True, progress=False)
     with h5py.File(out2 / "dataset.h5", "r") as f:
         assert f["frames/t0_us"].shape[0] == 3 * 2 * 10
