@@ -1,7 +1,8 @@
-"""Benchmarks: ``python -m evgrasp.tracking.bench [--events N] [--episode FILE]``.
+"""Benchmarks: ``python -m evgrasp.tracking.bench [--events N] [--episode FILE] [--seconds S]``.
 
-Prints transition_intervals throughput (events/s, one core) and the tracking cycle rate of both filters
-(cycles/s; real time is 1000 cycles/s at the paper's 1 ms step).
+Prints transition_intervals throughput (events/s, one core) and the tracking cycle rate of both
+filters with the paper's parameters (4 markers x 1000 particles, 1 ms cycles; real time is
+1000 cycles/s), on an episode's first LED step if --episode is given, else on a synthetic stream.
 """
 from __future__ import annotations
 
@@ -11,7 +12,10 @@ import time
 import numpy as np
 
 from evgrasp.events import make_events
+from evgrasp.markers import DEFAULT_PERIODS_US
+from evgrasp.tracking.filters import TrackerParams, run_tracker
 from evgrasp.tracking.intervals import transition_intervals
+from evgrasp.tracking.synth import synthetic_leds
 
 
 def bench_intervals(n_events: int, seed: int = 0, repeats: int = 3) -> dict:
@@ -28,12 +32,45 @@ def bench_intervals(n_events: int, seed: int = 0, repeats: int = 3) -> dict:
     return {"events": n_events, "seconds": best, "events_per_s": n_events / best}
 
 
+def bench_filters(events, periods_us, t0_us, t1_us, width=240, height=180, repeats=2) -> dict:
+    """Cycles per second of each filter (intervals precomputed, compilation excluded), best of ``repeats``."""
+    iv = transition_intervals(events, width, height)
+    run_tracker(events[:1000], periods_us, "smp", width=width, height=height)  # compile
+    out = {}
+    for m in ("smp", "pf"):
+        best = np.inf
+        for _ in range(repeats):
+            tic = time.perf_counter()
+            r = run_tracker(events, periods_us, m, TrackerParams(), 0, width, height, t0_us, t1_us, intervals=iv)
+            best = min(best, time.perf_counter() - tic)
+        out[m] = {"cycles": len(r.t_us), "seconds": best, "cycles_per_s": len(r.t_us) / best}
+    return out
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--events", type=int, default=20_000_000)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--events", type=int, default=20_000_000, help="events for the intervals benchmark")
+    ap.add_argument("--episode", default=None, help="an episode file: benchmark the filters on its first LED step")
+    ap.add_argument("--seconds", type=float, default=5.0, help="length of the synthetic stream (no --episode)")
     args = ap.parse_args(argv)
     r = bench_intervals(args.events)
     print(f"transition_intervals: {r['events']} events in {r['seconds']:.3f} s = {r['events_per_s'] / 1e6:.1f} M events/s")
+    if args.episode:
+        from evgrasp.io import EpisodeFile
+
+        with EpisodeFile(args.episode) as ep:
+            step = next(s for s in ep.steps if s.leds is not None)
+            ev = ep.events(step.t_start_us, step.t_end_us)
+            periods, t0, t1, w, h = ep.scene("led_period_us"), step.t_start_us, step.t_end_us, ep.width, ep.height
+            src = f"{args.episode} step {step.name}"
+    else:
+        dur = int(args.seconds * 1e6)
+        ev, _ = synthetic_leds(dur, [[60, 50], [60, 130], [170, 50], [170, 130]], noise_hz=5.0, rng=0)
+        periods, t0, t1, w, h, src = DEFAULT_PERIODS_US, 0, dur, 240, 180, f"synthetic {args.seconds:g} s"
+    print(f"filters on {src}: {len(ev)} events ({len(ev) / max(t1 - t0, 1) * 1e3:.0f} events/ms)")
+    for m, v in bench_filters(ev, periods, t0, t1, w, h).items():
+        print(f"  {m}: {v['cycles']} cycles in {v['seconds']:.2f} s = {v['cycles_per_s']:.0f} cycles/s "
+              f"({v['cycles_per_s'] / 1000:.1f}x real time)")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,450 @@
+"""Quantitative comparison of the SMP filter and the general particle filter against the twin's ground truth.
+
+    python -m evgrasp.tracking.evaluate EPISODES_DIR [--out DIR] [--trials 40] [--noise-hz 0,20,100]
+
+A trial is one LED step (``led_good`` / ``led_bad``) of one episode: 20 objects x 2 layouts = 40 by
+default, as in Section III-D.  Both filters run on the same events with the same seed.
+The paper's criteria (Section III-D):
+  failed trial: two markers tracked together (estimates within ``together_px`` while their true
+    positions are apart) for more than 100 cycles, counted over the trial;
+  never tracked: a marker that is never within ``correct_px`` of its true position.
+What only the twin measures: per-cycle error against /gt/led_px (RMSE, median, p95, share within 2 px),
+the estimate's lag, time to first lock, per lighting and per added-noise level; the synchronisation's
+misalignment (eq. 1) with by-eye step boundaries.
+Outputs in --out: results.json (every figure), table.md, trails_*.png (Fig. 12), overlay_*.png (Fig. 11).
+:func:`evaluate_trial` takes any event array, so a sensor-noise sweep with re-emulated events reuses it.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from evgrasp.events import make_events
+from evgrasp.tracking.filters import TrackerParams, run_tracker
+from evgrasp.tracking.intervals import transition_intervals
+
+__all__ = ["EvalParams", "gt_at", "trial_metrics", "evaluate_trial", "add_background_noise", "summarise",
+           "markdown_table", "main"]
+
+METHODS = ("smp", "pf")
+PAPER = {"smp": {"failed": 6, "never": 0}, "pf": {"failed": 13, "never": 4}}  # Section III-D, of 40 trials
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalParams:
+    """together_px: two estimates closer than this are "tracked together" (an LED covers a few pixels;
+    the four corners of a grasp are tens of pixels apart).  together_cycles: the paper's 100 cycles.
+    correct_px: "tracked at its true position".  within_px: the share-of-cycles threshold.
+    lock_px / lock_cycles: first lock = first run of lock_cycles cycles within lock_px.
+    max_lag_ms: the estimate's lag is searched in 0..max_lag_ms (1 ms steps)."""
+
+    together_px: float = 3.0
+    together_cycles: int = 100
+    correct_px: float = 3.0
+    within_px: float = 2.0
+    lock_px: float = 2.0
+    lock_cycles: int = 10
+    max_lag_ms: int = 10
+
+    def __post_init__(self):
+        if min(self.together_px, self.correct_px, self.within_px, self.lock_px) <= 0:
+            raise ValueError("EvalParams distances must be positive (pixels)")
+        if self.together_cycles < 1 or self.lock_cycles < 1 or self.max_lag_ms < 0:
+            raise ValueError("together_cycles and lock_cycles must be >= 1 and max_lag_ms >= 0")
+
+
+def gt_at(t_us, gt_t_us, gt_px, gt_visible):
+    """Ground-truth LED pixels at cycle times: linear interpolation, NaN where not visible or out of range.
+
+    gt_t_us (T,), gt_px (T, L, 2), gt_visible (T, L) -> (C, L, 2)."""
+    t = np.asarray(t_us, dtype=np.float64)
+    gt_t = np.asarray(gt_t_us, dtype=np.float64)
+    px = np.asarray(gt_px, dtype=np.float64).copy()
+    px[~np.asarray(gt_visible, bool)] = np.nan
+    out = np.full((len(t),) + px.shape[1:], np.nan)
+    i = np.searchsorted(gt_t, t, side="right") - 1
+    ok = (i >= 0) & (i < len(gt_t) - 1) | ((i == len(gt_t) - 1) & (t == gt_t[-1]))
+    i0 = np.clip(i, 0, len(gt_t) - 1)
+    i1 = np.clip(i + 1, 0, len(gt_t) - 1)
+    span = np.where(gt_t[i1] > gt_t[i0], gt_t[i1] - gt_t[i0], 1.0)
+    a = np.clip((t - gt_t[i0]) / span, 0.0, 1.0)[:, None, None]
+    blend = np.where(a == 0.0, px[i0], (1 - a) * px[i0] + a * px[i1])  # NaN if a used neighbour is invisible
+    out[ok] = blend[ok]
+    return out
+
+
+def _runs(mask):
+    """Length of the longest run of True in a 1-D bool array."""
+    if not mask.any():
+        return 0
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return int((np.nonzero(d == -1)[0] - np.nonzero(d == 1)[0]).max())
+
+
+def _stats(err, within_px):
+    """err (N,) with inf for cycles without an estimate."""
+    if err.size == 0:
+        return {"n": 0, "rmse_px": np.nan, "median_px": np.nan, "p95_px": np.nan, "within_share": np.nan,
+                "missing_share": np.nan}
+    fin = np.isfinite(err)
+    return {"n": int(err.size), "rmse_px": float(np.sqrt(np.mean(err[fin] ** 2))) if fin.any() else np.nan,
+            "median_px": float(np.median(err)), "p95_px": float(np.percentile(err, 95)),
+            "within_share": float(np.mean(err <= within_px)), "missing_share": float(1 - fin.mean())}
+
+
+def trial_metrics(t_us, xy, gt_t_us, gt_px, gt_visible, params: EvalParams | None = None, t_start_us=None) -> dict:
+    """Every figure of one filter run against the ground truth (see module docstring).
+
+    t_us (C,), xy (C, L, 2) NaN where no estimate; gt_* as :func:`gt_at`.  Returns a JSON-able dict.
+    """
+    p = params or EvalParams()
+    t = np.asarray(t_us, dtype=np.int64)
+    xy = np.asarray(xy, dtype=np.float64)
+    n_led = xy.shape[1]
+    t_start = int(t[0]) if t_start_us is None and len(t) else int(t_start_us or 0)
+
+    def errors(lag_ms):
+        g = gt_at(t - 1000 * lag_ms, gt_t_us, gt_px, gt_visible)
+        valid = np.all(np.isfinite(g), axis=2)
+        e = np.linalg.norm(xy - g, axis=2)
+        e[valid & ~np.isfinite(e)] = np.inf
+        return e, valid
+
+    lags = {}
+    for lag in range(0, p.max_lag_ms + 1):
+        e, v = errors(lag)
+        lags[lag] = float(np.median(e[v])) if v.any() else np.inf
+    best_lag = min(lags, key=lambda k: lags[k])
+    e0, v0 = errors(0)
+    eb, vb = errors(best_lag)
+    gt0 = gt_at(t, gt_t_us, gt_px, gt_visible)
+    # --- the paper's criteria
+    together_total = together_run = 0
+    pairs = {}
+    for a in range(n_led):
+        for b in range(a + 1, n_led):
+            d = np.linalg.norm(xy[:, a] - xy[:, b], axis=1)
+            dg = np.linalg.norm(gt0[:, a] - gt0[:, b], axis=1)
+            m = (d < p.together_px) & ~(dg < 2 * p.together_px)  # NaN true distance (a marker hidden) counts
+            pairs[f"{a}-{b}"] = int(m.sum())
+            together_total = max(together_total, int(m.sum()))
+            together_run = max(together_run, _runs(m))
+    never = [l for l in range(n_led) if vb[:, l].any() and not np.any(eb[vb[:, l], l] < p.correct_px)]
+    lock_ms = []
+    for l in range(n_led):
+        ok = vb[:, l] & (eb[:, l] < p.lock_px)
+        if p.lock_cycles > 1:
+            c = np.convolve(ok.astype(np.int32), np.ones(p.lock_cycles, np.int32), "valid")
+            idx = np.nonzero(c == p.lock_cycles)[0]
+        else:
+            idx = np.nonzero(ok)[0]
+        lock_ms.append(float((t[idx[0]] - t_start) / 1000.0) if len(idx) else np.nan)
+    return {
+        "cycles": int(len(t)),
+        "together_cycles_max_pair": together_total, "together_longest_run": together_run, "together_pairs": pairs,
+        "failed": bool(together_total > p.together_cycles),
+        "never_tracked_markers": never, "never_tracked": bool(never),
+        "lag_ms": int(best_lag),
+        "error": _stats(e0[v0], p.within_px),
+        "error_at_lag": _stats(eb[vb], p.within_px),
+        "error_per_marker": [_stats(e0[v0[:, l], l], p.within_px) for l in range(n_led)],
+        "lock_ms_per_marker": lock_ms,
+        "lock_ms": float(np.max(lock_ms)) if np.all(np.isfinite(lock_ms)) else np.nan,
+        "visible_share": float(v0.mean()) if v0.size else np.nan,
+        "_err0": e0[v0], "_errb": eb[vb],
+    }
+
+
+def add_background_noise(events, rate_hz: float, t0_us: int, t1_us: int, width: int, height: int, rng):
+    """events plus uniform background events at ``rate_hz`` per pixel over [t0_us, t1_us), random polarity.
+
+    A cheap stand-in for re-emulating with a noisier sensor (for the real sweep, pass re-emulated
+    events to :func:`evaluate_trial`)."""
+    rng = np.random.default_rng(rng)
+    n = rng.poisson(rate_hz * width * height * (t1_us - t0_us) * 1e-6)
+    if n == 0:
+        return events
+    noise = make_events(rng.integers(t0_us, t1_us, n), rng.integers(0, width, n), rng.integers(0, height, n),
+                        rng.integers(0, 2, n))
+    allev = np.concatenate([events, noise])
+    return allev[np.argsort(allev["t"], kind="stable")]
+
+
+def evaluate_trial(events, periods_us, t0_us, t1_us, gt_t_us, gt_px, gt_visible, width=240, height=180,
+                   methods=METHODS, seed=0, params: TrackerParams | None = None,
+                   eval_params: EvalParams | None = None):
+    """Run each filter on ``events`` over [t0_us, t1_us) and measure it.  Returns ({method: metrics},
+    {method: TrackResult}).  Any event array works (a re-emulated noisier stream for a noise sweep)."""
+    iv = transition_intervals(events, width, height)
+    metrics, results = {}, {}
+    for m in methods:
+        tic = time.perf_counter()
+        r = run_tracker(events, periods_us, m, params, seed, width, height, t0_us, t1_us, intervals=iv)
+        dt = time.perf_counter() - tic
+        mm = trial_metrics(r.t_us, r.xy, gt_t_us, gt_px, gt_visible, eval_params, t_start_us=t0_us)
+        mm["cycles_per_s"] = len(r.t_us) / dt if dt > 0 else np.nan
+        mm["reselections"] = int(r.reselected.sum())
+        metrics[m], results[m] = mm, r
+    return metrics, results
+
+
+def _pooled(records, key):
+    errs = [r[key] for r in records if len(r[key])]
+    return np.concatenate(errs) if errs else np.zeros(0)
+
+
+def summarise(trials, methods=METHODS, within_px=2.0) -> dict:
+    """Aggregate trial metrics per method: counts of the paper's criteria and pooled per-cycle errors."""
+    out = {}
+    for m in methods:
+        recs = [t["methods"][m] for t in trials if m in t["methods"]]
+        if not recs:
+            continue
+        locks = np.array([r["lock_ms"] for r in recs], dtype=np.float64)
+        out[m] = {
+            "trials": len(recs),
+            "failed": int(sum(r["failed"] for r in recs)),
+            "never_tracked": int(sum(r["never_tracked"] for r in recs)),
+            "error": _stats(_pooled(recs, "_err0"), within_px),
+            "error_at_lag": _stats(_pooled(recs, "_errb"), within_px),
+            "lag_ms_median": float(np.median([r["lag_ms"] for r in recs])),
+            "lock_ms_median": float(np.nanmedian(locks)) if np.isfinite(locks).any() else np.nan,
+            "lock_never": int(np.sum(~np.isfinite(locks))),
+            "cycles_per_s_median": float(np.median([r["cycles_per_s"] for r in recs])),
+        }
+    return out
+
+
+def _f(v, fmt="{:.2f}"):
+    return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else fmt.format(v)
+
+
+def markdown_table(summary: dict, title: str = "") -> str:
+    """The paper's result (failed / never-tracked trials per filter) and the twin-only figures."""
+    lines = [f"**{title}**", ""] if title else []
+    lines += ["| filter | failed trials | never-tracked trials | paper (of 40): failed / never | median err px | "
+              "p95 px | within 2 px | lag ms | median err px at lag | within 2 px at lag | first lock ms | cycles/s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    names = {"smp": "SMP filter", "pf": "general particle filter"}
+    for m, s in summary.items():
+        e, el = s["error"], s["error_at_lag"]
+        lines.append(
+            f"| {names.get(m, m)} | {s['failed']} of {s['trials']} | {s['never_tracked']} of {s['trials']} | "
+            f"{PAPER[m]['failed']} / {PAPER[m]['never']} | {_f(e['median_px'])} | {_f(e['p95_px'])} | "
+            f"{_f(100 * e['within_share'], '{:.1f}')} % | {_f(s['lag_ms_median'], '{:.0f}')} | "
+            f"{_f(el['median_px'])} | {_f(100 * el['within_share'], '{:.1f}')} % | {_f(s['lock_ms_median'], '{:.0f}')} | "
+            f"{_f(s['cycles_per_s_median'], '{:.0f}')} |")
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------------- plots
+
+def plot_trails(path, t_us, results, gt_t_us, gt_px, gt_visible, title=""):
+    """x and y of the four markers over time, tracked vs ground truth (as Fig. 12)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = gt_at(t_us, gt_t_us, gt_px, gt_visible)
+    ts = (np.asarray(t_us) - t_us[0]) / 1e6
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    colours = ["tab:red", "tab:blue", "tab:green", "tab:orange"]
+    styles = {"smp": "-", "pf": ":"}
+    for k, ax in enumerate(axes):
+        for l in range(g.shape[1]):
+            ax.plot(ts, g[:, l, k], color="k", lw=2.5, alpha=0.25, label="ground truth" if l == 0 else None)
+            for m, r in results.items():
+                ax.plot(ts, r.xy[:, l, k], styles.get(m, "-"), color=colours[l % 4], lw=0.9,
+                        label=f"{m} LED {l + 1}" if k == 0 else None)
+        ax.set_ylabel(f"{'xy'[k]} (px)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=5, fontsize=7, loc="upper right")
+    axes[1].set_xlabel("time in step (s)")
+    fig.suptitle(title or "LED trails: tracked (solid SMP, dotted PF) vs ground truth (grey)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_overlays(path, events, results, t_us, gt_t_us, gt_px, gt_visible, width, height, window_us=10_000,
+                  n_panels=8, title=""):
+    """Event heat maps of the window at sampled cycles with tracked and true LEDs (as Fig. 11)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = np.linspace(0, len(t_us) - 1, n_panels).round().astype(int)
+    g = gt_at(t_us, gt_t_us, gt_px, gt_visible)
+    cols = 4
+    rows = int(np.ceil(n_panels / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows))
+    for ax, k in zip(np.ravel(axes), idx):
+        tc = int(t_us[k])
+        sel = events[(events["t"] >= tc - window_us // 2) & (events["t"] < tc + window_us // 2)]
+        heat = np.zeros((height, width))
+        np.add.at(heat, (sel["y"].astype(int), sel["x"].astype(int)), 1)
+        ax.imshow(np.log1p(heat), cmap="gray", interpolation="nearest")
+        ax.plot(g[k, :, 0], g[k, :, 1], "o", mfc="none", mec="lime", ms=9, label="ground truth")
+        marks = {"smp": ("*", "yellow"), "pf": ("*", "red")}
+        for m, r in results.items():
+            mk, c = marks.get(m, ("x", "cyan"))
+            ax.plot(r.xy[k, :, 0], r.xy[k, :, 1], mk, color=c, ms=8, label=m)
+        ax.set_title(f"t = {(tc - t_us[0]) / 1e3:.0f} ms", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    np.ravel(axes)[0].legend(fontsize=6, loc="lower left")
+    fig.suptitle(title or "events of the 10 ms window; yellow: SMP, red: general PF, green: ground truth")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------- episodes
+
+def _find_key(d, key):
+    if isinstance(d, dict):
+        if key in d:
+            return d[key]
+        for v in d.values():
+            r = _find_key(v, key)
+            if r is not None:
+                return r
+    return None
+
+
+def sync_figures(ep, led_step, sigma_ms, rng, period_error_us=0.0):
+    """Eq. (1) with by-eye boundaries: map the LED step onto each object-only step and measure the cost."""
+    from evgrasp.tracking import sync
+
+    T = _find_key(ep.config, "motion_period_s")
+    if T is None:
+        return None
+    T_us = float(T) * 1e6 + period_error_us
+    steps = ep.steps
+    picked = sync.pick_boundaries(steps, sigma_ms, rng)
+    n, win = sync.aligned_windows(picked[:, 1], T_us, int(picked[:, 1].max()))
+    i = [s.name for s in steps].index(led_step.name)
+    gt_t, pose = ep.gt("t_us"), ep.gt("cam_pose")
+    pts = ep.scene(f"led_world/{led_step.leds}")
+    out = {}
+    for j, s in enumerate(steps):
+        if s.leds is not None:
+            continue
+        t_src = np.arange(win[i][0], win[i][1], 1000)
+        off = sync.step_offset_us(n, i, j, T_us)
+        t_dst = t_src + off
+        inside = float(np.mean((t_src >= led_step.t_start_us) & (t_src < led_step.t_end_us)
+                               & (t_dst >= s.t_start_us) & (t_dst < s.t_end_us)))
+        f = sync.misalignment(t_src, t_dst, gt_t, pose, ep.K, pts)
+        f["window_inside_steps_share"] = inside
+        f["boundary_pick_error_ms"] = float(np.abs(picked - [[x.t_start_us, x.t_end_us] for x in steps]).max() / 1e3)
+        out[s.name] = f
+    return out
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items() if not str(k).startswith("_")}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        return float(o) if np.isfinite(o) else None
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m evgrasp.tracking.evaluate", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("episodes", help="folder of episode files (*.h5, searched recursively)")
+    ap.add_argument("--out", default="runs/tracking_eval", help="output folder")
+    ap.add_argument("--trials", type=int, default=40, help="at most this many LED steps (2 per episode)")
+    ap.add_argument("--noise-hz", default="0", help="comma-separated added background noise rates per pixel (Hz)")
+    ap.add_argument("--seed", type=int, default=0, help="filter seed (and noise/boundary-pick seed)")
+    ap.add_argument("--plots", type=int, default=2, help="trials that get trail and overlay plots")
+    ap.add_argument("--pick-sigma-ms", type=float, default=20.0, help="by-eye step-boundary error σ (ms)")
+    args = ap.parse_args(argv)
+    from evgrasp.io import EpisodeFile
+
+    files = sorted(p for p in Path(args.episodes).rglob("*.h5"))
+    if not files:
+        print(f"error: no *.h5 episode files under {args.episodes}")
+        return 2
+    noise_levels = [float(v) for v in args.noise_hz.split(",")]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    trials, plotted = [], 0
+    rng = np.random.default_rng(args.seed)
+    for path in files:
+        with EpisodeFile(path) as ep:
+            periods = ep.scene("led_period_us")
+            gt_t, gt_px, gt_vis = ep.gt("t_us"), ep.gt("led_px"), ep.gt("led_visible")
+            for step in ep.steps:
+                if step.leds is None or len(trials) >= args.trials * len(noise_levels):
+                    continue
+                base = ep.events(step.t_start_us, step.t_end_us)
+                sync_f = sync_figures(ep, step, args.pick_sigma_ms, rng)
+                for noise in noise_levels:
+                    ev = base if noise == 0 else add_background_noise(base, noise, step.t_start_us, step.t_end_us,
+                                                                      ep.width, ep.height, rng)
+                    metrics, results = evaluate_trial(ev, periods, step.t_start_us, step.t_end_us, gt_t, gt_px,
+                                                      gt_vis, ep.width, ep.height, seed=args.seed)
+                    name = f"{path.stem}:{step.name}"
+                    trials.append({"trial": name, "episode": str(path), "step": step.name, "leds": step.leds,
+                                   "lighting": step.lighting, "noise_hz": noise, "events": int(len(ev)),
+                                   "methods": metrics, "sync": sync_f})
+                    print(f"{name} noise {noise:g} Hz: " + ", ".join(
+                        f"{m}: failed={v['failed']} never={v['never_tracked']} median={v['error']['median_px']:.2f}px "
+                        f"lag={v['lag_ms']}ms {v['cycles_per_s']:.0f} cyc/s" for m, v in metrics.items()), flush=True)
+                    if noise == noise_levels[0] and plotted < args.plots:
+                        tag = f"{path.stem}_{step.name}"
+                        t_us = results["smp"].t_us
+                        plot_trails(out / f"trails_{tag}.png", t_us, results, gt_t, gt_px, gt_vis,
+                                    title=f"{tag}: x and y trails (solid SMP, dotted PF; grey ground truth)")
+                        plot_overlays(out / f"overlay_{tag}.png", ev, results, t_us, gt_t, gt_px, gt_vis, ep.width,
+                                      ep.height, title=f"{tag}: yellow SMP, red PF, green ground truth")
+                        plotted += 1
+    report = {"params": {"tracker": dataclasses.asdict(TrackerParams()), "eval": dataclasses.asdict(EvalParams()),
+                         "pick_sigma_ms": args.pick_sigma_ms, "seed": args.seed},
+              "paper": PAPER, "groups": {}, "trials": trials}
+    md = [f"# Tracking comparison ({len(trials)} trial runs from {len(files)} episode files)", ""]
+    for noise in noise_levels:
+        for light in sorted({t["lighting"] for t in trials}) + ["all"]:
+            sel = [t for t in trials if t["noise_hz"] == noise and (light == "all" or t["lighting"] == light)]
+            if not sel:
+                continue
+            s = summarise(sel)
+            key = f"noise={noise:g}Hz,lighting={light}"
+            report["groups"][key] = s
+            md.append(markdown_table(s, f"{key} ({len(sel)} trials)"))
+    syncs = [t["sync"] for t in trials if t.get("sync") and t["noise_hz"] == noise_levels[0]]
+    if syncs:
+        agg = {}
+        for k in ("px_median", "px_p95", "ms_best", "window_inside_steps_share"):
+            vals = [v[k] for s in syncs for v in s.values()]
+            agg[k] = {"median": float(np.median(vals)), "max": float(np.max(np.abs(vals)))}
+        report["sync_summary"] = agg
+        md.append(f"**Synchronisation (eq. 1), by-eye boundaries σ = {args.pick_sigma_ms:g} ms**: LED-step "
+                  f"annotation vs the object-step frame, median {agg['px_median']['median']:.2f} px "
+                  f"(p95 median {agg['px_p95']['median']:.2f} px), time offset median {agg['ms_best']['median']:.0f} ms "
+                  f"(max |·| {agg['ms_best']['max']:.0f} ms), aligned windows inside their steps "
+                  f"{100 * agg['window_inside_steps_share']['median']:.0f} % (median).\n")
+    (out / "results.json").write_text(json.dumps(_clean(report), indent=1))
+    (out / "table.md").write_text("\n".join(md))
+    print("\n".join(md))
+    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and plots")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

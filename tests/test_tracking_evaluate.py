@@ -1,0 +1,65 @@
+import json
+
+import numpy as np
+import pytest
+
+from evgrasp.tracking.evaluate import EvalParams, add_background_noise, evaluate_trial, gt_at, summarise, trial_metrics
+from evgrasp.tracking.synth import synthetic_leds
+
+CORNERS = np.array([[60.0, 50.0], [60.0, 130.0], [170.0, 50.0], [170.0, 130.0]])
+
+
+def gt_static(n=1000):
+    t = np.arange(n) * 1000
+    return t, np.broadcast_to(CORNERS, (n, 4, 2)).copy(), np.ones((n, 4), bool)
+
+
+def test_gt_at_interpolates_and_masks():
+    t = np.array([0, 1000, 2000])
+    px = np.array([[[0.0, 0.0]], [[10.0, 20.0]], [[20.0, 40.0]]])
+    vis = np.array([[True], [True], [False]])
+    g = gt_at([500, 1000, 1500, 2500, -1], t, px, vis)
+    assert np.allclose(g[0, 0], [5, 10]) and np.allclose(g[1, 0], [10, 20])
+    assert np.all(np.isnan(g[2:]))  # next to an invisible sample, after the end, before the start
+
+
+def test_criteria_on_constructed_estimates():
+    t, px, vis = gt_static()
+    xy = px + 0.5  # 0.71 px off everywhere
+    xy[300:450, 1] = xy[300:450, 0] + 1.0  # marker 2 sits on marker 1 for 150 cycles -> failed (> 100)
+    xy[:, 3] = [200.0, 20.0]  # marker 4 never at its place -> never tracked
+    xy[:5] = np.nan  # no estimate at first
+    m = trial_metrics(t, xy, t, px, vis)
+    assert m["failed"] and m["together_cycles_max_pair"] == 150 and m["together_longest_run"] == 150
+    assert m["never_tracked_markers"] == [3]
+    assert m["lag_ms"] == 0
+    good = m["error_per_marker"][0]
+    assert good["median_px"] == pytest.approx(np.hypot(0.5, 0.5)) and good["within_share"] == pytest.approx(0.995)
+    assert good["missing_share"] == pytest.approx(0.005)
+    assert m["lock_ms_per_marker"][0] == pytest.approx(5.0) and np.isnan(m["lock_ms"])
+    m2 = trial_metrics(t, px + 0.5, t, px, vis, EvalParams(together_cycles=200))
+    assert not m2["failed"] and not m2["never_tracked"] and m2["lock_ms"] == 0.0
+
+
+def test_lag_is_found():
+    t = np.arange(2000) * 1000
+    px = np.stack([CORNERS + [0.3 * k, 0.0] for k in range(2000)])  # 0.3 px/ms to the right
+    vis = np.ones((2000, 4), bool)
+    xy = gt_at(t - 4000, t, px, vis)  # an estimate 4 ms late
+    m = trial_metrics(t, xy, t, px, vis)
+    assert m["lag_ms"] == 4 and m["error_at_lag"]["median_px"] < 1e-9
+    assert m["error"]["median_px"] == pytest.approx(1.2)
+
+
+def test_evaluate_trial_on_synthetic_stream_and_noise():
+    ev, cf = synthetic_leds(200_000, CORNERS, noise_hz=5.0, rng=0)
+    t, px, vis = gt_static(200)
+    noisy = add_background_noise(ev, 50.0, 0, 200_000, 240, 180, 1)
+    assert len(noisy) > len(ev) and np.all(np.diff(noisy["t"]) >= 0)
+    metrics, results = evaluate_trial(noisy, (3000, 3800, 4400, 5000), 0, 200_000, t, px, vis)
+    for m in ("smp", "pf"):
+        assert not metrics[m]["failed"] and not metrics[m]["never_tracked"]
+        assert metrics[m]["error"]["median_px"] < 1.0
+    s = summarise([{"methods": metrics}])
+    assert s["smp"]["failed"] == 0 and s["pf"]["trials"] == 1
+    json.dumps({k: v for k, v in s.items()})  # JSON-able
