@@ -215,19 +215,21 @@ def test_shot_noise_rate_grows_as_light_falls(intensity):
 
 
 def _edge_scene(scale):
-    """(t, frame) samples: rows 0-9 static at 0.5; rows 10-19 ramp 0.1 -> 1.0 over 2 ms at 5 ms."""
+    """(t, frame) samples: rows 0-9 static at 0.5; rows 10-19 a bright bar (0.1 -> 1.0) passing
+    over column x during [5 + x/4, 6 + x/4) ms, edges one 250 us sample long."""
     out = []
+    x = np.arange(32)
     for t in range(0, 30_001, 250):
         f = np.full((20, 32), 0.5)
-        a = min(max((t - 5000) / 2000, 0.0), 1.0)
-        f[10:] = 0.1 + 0.9 * a
+        t_on = 5000 + 250 * x
+        f[10:] = np.where((t >= t_on) & (t < t_on + 1000), 1.0, 0.1)
         out.append((t, scale * f))
     return out
 
 
 def test_dark_gives_fewer_later_events_and_more_noise():
     res = {}
-    for name, scale in (("bright", 1.0), ("dark", 0.02)):
+    for name, scale in (("bright", 1.0), ("dark", 0.04)):  # the rig's dark room: 25x fewer photons
         em = DVSEmulator(32, 20, DVSParams.davis240().replace(shot_rate_hz=2.0), seed=5)
         ev = np.concatenate([em.feed(t, f) for t, f in _edge_scene(scale)])
         sig = ev[(ev["y"] >= 10) & (ev["p"] == 1)]
@@ -236,8 +238,8 @@ def test_dark_gives_fewer_later_events_and_more_noise():
         np.minimum.at(first, (sig["y"].astype(int) - 10) * 32 + sig["x"], sig["t"].astype(float))
         res[name] = (len(sig), np.median(first), len(noise))
     (nb, tb, qb), (nd, td, qd) = res["bright"], res["dark"]
-    assert nd < nb  # fewer events
-    assert td > tb  # later
+    assert nd < 0.8 * nb  # fewer events: the low-pass is slower in the dark
+    assert td > tb + 100  # later
     assert qd > qb  # more noise
 
 
@@ -318,3 +320,52 @@ def test_bad_times_and_params_raise():
         DVSEmulator(0, 10)
     with pytest.raises(ValueError):
         DVSEmulator(10, 10, params={"c_pos": 0.2})
+
+
+# ---------------------------------------------------------------- the paper's frequency selection (Figs. 4-5)
+
+def _same_type_intervals(ev):
+    """Section III-B by hand: per pixel, states from polarities, transitions, same-type intervals."""
+    out = []
+    last = {}
+    for t, x, y, p in zip(ev["t"].tolist(), ev["x"].tolist(), ev["y"].tolist(), ev["p"].tolist()):
+        st, lp, ln = last.get((x, y), (None, None, None))
+        if st is not None and p != st:
+            if p == 1:
+                if lp is not None:
+                    out.append(t - lp)
+                lp = t
+            else:
+                if ln is not None:
+                    out.append(t - ln)
+                ln = t
+        last[(x, y)] = (p, lp, ln)
+    return np.array(out)
+
+
+def _blink(period_us, seed, n=16, dur_us=200_000, i_on=3.0, i_off=0.01):
+    """A static LED patch (the rig's lit / unlit LED intensities in bright light), default preset;
+    a sample at every switch (a step) and every 500 us."""
+    em = DVSEmulator(n, n, DVSParams.davis240(), seed=seed)
+    half, phase = period_us // 2, 137 * seed
+    switches = set(range(phase, dur_us + 1, half))
+    state, ev = None, []
+    for t in sorted(set(range(0, dur_us + 1, 500)) | switches):
+        s = ((t - phase) // half) % 2 == 0
+        if state is not None and s != state:
+            ev.append(em.feed(t, np.full((n, n), i_on if state else i_off)))
+        ev.append(em.feed(t, np.full((n, n), i_on if s else i_off)))
+        state = s
+    ev = np.concatenate(ev)
+    return _same_type_intervals(ev[ev["t"] > 50_000])
+
+
+def test_led_3000us_within_5_percent_and_1500us_degrades():
+    """With the default preset most same-type transition intervals of a 3000 us LED lie within +-5 %
+    of 3000 us, while a 1500 us LED reacts too slowly (paper, Section III-A, Fig. 4)."""
+    good = {}
+    for T in (1500, 3000):
+        d = np.concatenate([_blink(T, seed) for seed in (1, 2)])
+        good[T] = np.mean(np.abs(d - T) <= 0.05 * T)
+    assert good[3000] >= 0.9
+    assert good[1500] < good[3000] - 0.1

@@ -33,8 +33,8 @@ class DVSParams:
     c_pos: float = 0.2
     c_neg: float = 0.2
     sigma_c: float = 0.03
-    refractory_us: float = 100.0
-    cutoff_hz: float = 300.0
+    refractory_us: float = 50.0
+    cutoff_hz: float = 2000.0
     i_ref: float = 1.0
     leak_rate_hz: float = 0.01
     leak_jitter: float = 0.1
