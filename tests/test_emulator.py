@@ -216,7 +216,7 @@ def test_shot_noise_rate_grows_as_light_falls(intensity):
 
 def _edge_scene(scale):
     """(t, frame) samples: rows 0-9 static at 0.5; rows 10-19 a bright bar (0.1 -> 1.0) passing
-    over column x during [5 + x/4, 6 + x/4) ms, edges one 250 us sample long."""
+    over column x during [5 + x/4, 6 + x/4) ms, edges one 250 us sample long (linear in log)."""
     out = []
     x = np.arange(32)
     for t in range(0, 30_001, 250):
@@ -232,11 +232,13 @@ def test_dark_gives_fewer_later_events_and_more_noise():
     for name, scale in (("bright", 1.0), ("dark", 0.04)):  # the rig's dark room: 25x fewer photons
         em = DVSEmulator(32, 20, DVSParams.davis240().replace(shot_rate_hz=2.0), seed=5)
         ev = np.concatenate([em.feed(t, f) for t, f in _edge_scene(scale)])
-        sig = ev[(ev["y"] >= 10) & (ev["p"] == 1)]
+        t_on = 4750 + 250 * ev["x"].astype(np.int64)  # the bar's edge starts to reach this column
+        in_bar = (ev["y"] >= 10) & (ev["t"] >= t_on) & (ev["t"] < t_on + 1000)
+        sig = ev[in_bar & (ev["p"] == 1)]
         noise = ev[ev["y"] < 10]
-        first = np.full(320, np.inf)
-        np.minimum.at(first, (sig["y"].astype(int) - 10) * 32 + sig["x"], sig["t"].astype(float))
-        res[name] = (len(sig), np.median(first), len(noise))
+        lat = np.full(320, np.inf)
+        np.minimum.at(lat, (sig["y"].astype(int) - 10) * 32 + sig["x"], (sig["t"] - t_on[in_bar & (ev["p"] == 1)]).astype(float))
+        res[name] = (len(sig), np.median(lat), len(noise))
     (nb, tb, qb), (nd, td, qd) = res["bright"], res["dark"]
     assert nd < 0.8 * nb  # fewer events: the low-pass is slower in the dark
     assert td > tb + 100  # later
