@@ -82,13 +82,13 @@ def test_moving_leds_tracked():
 
     ev, cf = synthetic_leds(400_000, centres, radius_px=2.0, noise_hz=5.0, rng=3)
     t, xy = track(ev, DEFAULT_PERIODS_US, "smp", seed=1)
-    # An interval at t spans the previous period, and weights carry memory: the estimate lags the
-    # window centre by a few ms (docs/tracking.md).  Compare at the best lag in 0..5 ms.
+    # t_us already accounts for the half period an interval spans; the weights' memory leaves a lag of
+    # about a cycle (docs/tracking.md).  Compare at the best lag in 0..5 ms, and at t_us itself.
     best = min((np.linalg.norm(xy - cf(t - lag), axis=2)[20:] for lag in range(0, 5001, 500)),
                key=lambda e: np.nanmedian(e))
     assert np.mean(np.isfinite(best)) > 0.97
     assert np.nanmedian(best) < 0.6 and np.nanpercentile(best, 95) < 2.0
-    assert np.nanmedian(np.linalg.norm(xy - cf(t), axis=2)) < 2.5  # lag 0: within the motion over ~4 ms
+    assert np.nanmedian(np.linalg.norm(xy - cf(t), axis=2)) < 1.0
 
 
 def test_marker_leaving_and_reentering_view():
@@ -127,8 +127,8 @@ def test_no_events_gives_nan_and_no_crash():
 def test_cycle_times():
     ev, _ = synthetic_leds(30_000, CORNERS, rng=0)
     t, _ = track(ev, DEFAULT_PERIODS_US, t0_us=0, t1_us=30_000)
-    # windows [k ms, k ms + 10 ms) for k = 0..20; t_us their centres.
-    assert np.array_equal(t, 5000 + 1000 * np.arange(21))
+    # windows [k ms, k ms + 10 ms) for k = 0..20; t_us their centres less half the mean period (4050 / 2 us).
+    assert np.array_equal(t, 5000 - 2025 + 1000 * np.arange(21))
 
 
 def test_determinism_by_seed():

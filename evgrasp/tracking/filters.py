@@ -83,7 +83,8 @@ class TrackerParams:
 
 @dataclasses.dataclass(frozen=True)
 class TrackResult:
-    """Per-cycle output.  t_us (K,) int64: window centre; xy (K, L, 2) float64 pixels, NaN where no
+    """Per-cycle output.  t_us (K,) int64: the time the cycle's evidence represents (see :func:`run_tracker`);
+    xy (K, L, 2) float64 pixels, NaN where no
     estimate; reselected (K, L) bool; n_eff (K, L) before any resampling; evidence (K, L) Σ ET over
     the particles (per µs, after reselection)."""
 
@@ -270,7 +271,9 @@ def run_tracker(events, periods_us, method="smp", params=None, seed=0, width=240
 
     events: EVENT_DTYPE sorted by t.  periods_us: (L,) blink periods, one particle set per marker.
     intervals: precomputed ``transition_intervals(events, width, height)`` (computed if None).
-    seed: int or numpy Generator.  Cycle k covers [t0 + k·step, t0 + k·step + window); t_us is its centre.
+    seed: int or numpy Generator.  Cycle k covers [t0 + k·step, t0 + k·step + window).  Its t_us is the
+    window centre minus half the mean blink period: an interval stamped at t needs the marker on the pixel at
+    both t - Δ and t, so the window's evidence is centred half a period before the window's centre.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -308,11 +311,13 @@ def run_tracker(events, periods_us, method="smp", params=None, seed=0, width=240
          params.sigmas_us(periods), params.reselect_thresholds(periods), float(params.walk_sigma_px),
          float(params.alpha), method == "smp", float(params.th_eff), int(params.min_events),
          float(params.spatial_reg_px2), px, py, w, rng, out_xy, out_resel, out_neff, out_evsum)
-    return TrackResult(t_ends - window_us // 2, out_xy, out_resel, out_neff, out_evsum, method)
+    t_rep = t_ends - window_us // 2 - int(round(periods.mean() / 2))
+    return TrackResult(t_rep, out_xy, out_resel, out_neff, out_evsum, method)
 
 
 def track(events, periods_us, method="smp", params=None, seed=0, width=240, height=180, t0_us=None, t1_us=None):
-    """Track the LED markers (Algorithm 1).  Returns (t_us (K,) int64 window centres,
+    """Track the LED markers (Algorithm 1).  Returns (t_us (K,) int64 cycle times (window centre minus half
+    the mean period),
     xy (K, L, 2) float64 pixels, NaN where the filter has no estimate).  See :func:`run_tracker`."""
     r = run_tracker(events, periods_us, method, params, seed, width, height, t0_us, t1_us)
     return r.t_us, r.xy
