@@ -31,7 +31,7 @@ from evgrasp.markers import DEFAULT_PERIODS_US, check_periods, led_on
 from sim.envs import motion
 from sim.envs.objects import add_object, get_object, resolve_objects
 
-__all__ = ["RigConfig", "Step", "Layers", "GraspRig", "compose", "rgb_to_intensity",
+__all__ = ["RigConfig", "Step", "Layers", "GraspRig", "compose", "rgb_to_intensity", "widen_grasps",
            "STEP_NAMES", "LED_COLOURS", "ASSETS"]
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
@@ -63,13 +63,14 @@ class RigConfig:
     led_periods_us: tuple = DEFAULT_PERIODS_US  # Section III-A
     led_radius_m: float = 0.0025          # 5 mm LED
     led_height_m: float = 0.002           # LED disc top 2 mm above the table
+    led_clearance_m: float = 0.008        # rectangles (and LEDs) widened past the contacts: open-plate footprint
     led_on_intensity: float = 3.0         # lit LED, linear units: ~4x a white surface in bright light
     led_off_luminance: float = 0.01       # unlit LED lens (reflectance-like, scales with the lighting)
     bright_scale: float = 1.0             # scene radiance scale, bright room
     dark_scale: float = 0.04              # dim room: 25x fewer photons (~ 500 lux -> 20 lux)
     led_lighting: str = "bright"          # lighting of the two LED steps
     motion_period_s: float = 2.0          # period of the rotating/tilting motion
-    camera_height_m: float = 0.40         # camera-to-pivot distance (pivot: object centre on the table)
+    camera_height_m: float = 0.32         # camera-to-pivot distance (pivot: object centre on the table)
     tilt_deg: float = 12.0                # cone half-angle of the optical axis about the vertical
     yaw_deg: float = 12.0                 # roll amplitude about the optical axis
     periods_per_step: int = 2             # Section II-B: each step lasts >= 2 periods
@@ -98,6 +99,8 @@ class RigConfig:
             raise ValueError(f"tilt_deg must be in [0, 45) and yaw_deg in [0, 90), got {self.tilt_deg}, {self.yaw_deg}")
         if int(self.periods_per_step) != self.periods_per_step or self.periods_per_step < 2:
             raise ValueError(f"periods_per_step must be an integer >= 2 (Section II-B), got {self.periods_per_step}")
+        if self.led_clearance_m < 0:
+            raise ValueError(f"led_clearance_m must be >= 0, got {self.led_clearance_m}")
         if self.gap_s < 0 or self.settle_s < 0:
             raise ValueError(f"gap_s and settle_s must be >= 0, got {self.gap_s}, {self.settle_s}")
         dt_us = self.timestep_s * 1e6
@@ -155,6 +158,7 @@ _SRGB_TO_LINEAR = np.where(_c <= 0.04045, _c / 12.92, ((_c + 0.055) / 1.055) ** 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 _LUT = (_SRGB_TO_LINEAR[:, None] * _LUMA[None, :]).astype(np.float32)  # (256, 3)
 del _c
+_LED_CODES = (LED_COLOURS[:, 0] + 2 * LED_COLOURS[:, 1] + 4 * LED_COLOURS[:, 2]).astype(int)
 
 
 def rgb_to_intensity(rgb: np.ndarray, scale: float, led_on: np.ndarray, led_dark: float):
@@ -167,16 +171,23 @@ def rgb_to_intensity(rgb: np.ndarray, scale: float, led_on: np.ndarray, led_dark
     Returns (intensity (H, W) float32, led_id (H, W) int8).
     """
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    y = (_LUT[r, 0] + _LUT[g, 1] + _LUT[b, 2]) * np.float32(scale)
+    y = _LUT[r, 0]
+    y += _LUT[g, 1]
+    y += _LUT[b, 2]
+    y *= np.float32(scale)
     led_id = np.full(rgb.shape[:2], -1, dtype=np.int8)
-    sat = (r == 255) | (g == 255) | (b == 255)
+    r255, g255, b255 = r == 255, g == 255, b == 255
+    sat = r255 | g255 | b255
     if sat.any():
-        code = (rgb.astype(np.int32) // 255) @ np.array([1, 2, 4])  # bit k: channel k is 255
-        pal = (LED_COLOURS.astype(np.int32) @ np.array([1, 2, 4]))
-        for k, c in enumerate(pal):
-            m = sat & (code == c) & np.all((rgb == 0) | (rgb == 255), axis=-1)
-            led_id[m] = k
-            y[m] = led_on[k]
+        idx = np.flatnonzero(sat)
+        px = rgb.reshape(-1, 3)[idx]
+        pure = np.all((px == 0) | (px == 255), axis=-1)
+        code = (px[:, 0] == 255) * 1 + (px[:, 1] == 255) * 2 + (px[:, 2] == 255) * 4
+        lid, yf = led_id.reshape(-1), y.reshape(-1)
+        for k, c in enumerate(_LED_CODES):
+            sel = idx[pure & (code == c)]
+            lid[sel] = k
+            yf[sel] = led_on[k]
     y[(r == 0) & (g == 0) & (b == 0)] = np.float32(led_dark)
     return y, led_id
 
@@ -201,15 +212,20 @@ class GraspRig:
         # --- object and grasps
         self.object = get_object(cfg.object_name, seed=cfg.object_seed, mesh_dir=cfg.mesh_dir)
         self.object_pos0 = np.array([0.0, 0.0, 0.0])  # object centre (com xy) at the world origin
-        corners, good = _grasp_candidates(self.object, rng_grasp)
-        self.grasps_world = np.asarray(corners, dtype=np.float64) + self.object_pos0
+        corners, good, reason = _grasp_candidates(self.object, rng_grasp)
+        self.grasps_world = widen_grasps(np.asarray(corners, dtype=np.float64), cfg.led_clearance_m) \
+            + self.object_pos0
         self.grasps_world[..., 2] = 0.0
         self.grasps_good = np.asarray(good, dtype=bool)
+        self.grasps_reason = tuple(reason)
         gi, bi = np.flatnonzero(self.grasps_good), np.flatnonzero(~self.grasps_good)
         if len(gi) == 0 or len(bi) == 0:
             raise ValueError(f"object {cfg.object_name!r} has no {'good' if len(gi) == 0 else 'bad'} grasp "
                              "candidate; choose another object")
-        self.grasp_index = {"good": int(rng_choice.choice(gi)), "bad": int(rng_choice.choice(bi))}
+        # LEDs lie on the table: prefer rectangles whose corners all clear the object's footprint.
+        clear = _corners_clear(self.object, self.grasps_world - self.object_pos0, cfg.led_radius_m)
+        pick = lambda idx: int(rng_choice.choice(idx[clear[idx]] if clear[idx].any() else idx))  # noqa: E731
+        self.grasp_index = {"good": pick(gi), "bad": pick(bi)}
         lift = np.array([0.0, 0.0, cfg.led_height_m])
         # LED positions: centre of each LED's top face, above the chosen grasp's corners.
         self.led_world = {k: self.grasps_world[i] + lift for k, i in self.grasp_index.items()}
@@ -450,7 +466,7 @@ class GraspRig:
             r.disable_depth_rendering()
             r.disable_segmentation_rendering()
         if mode == "seg":  # (H, W) geom id, -1 where no geom
-            seg = np.where(img[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, img[..., 0], -1).astype(np.int32)
+            seg = np.where(img[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), img[..., 0], -1).astype(np.int32)
             return seg
         return img.copy()
 
@@ -590,6 +606,30 @@ class GraspRig:
             pass
 
 
+def widen_grasps(corners: np.ndarray, clearance_m: float) -> np.ndarray:
+    """Move each rectangle's grasping edges apart along the closing direction (LED1 -> LED3).
+
+    corners: (..., 4, 3) LED order.  The plates of an open gripper land `clearance_m` outside
+    the contacts, so the annotated rectangle (and the LEDs at its corners) clears the object.
+    """
+    c = np.array(corners, dtype=np.float64)
+    d = 0.5 * ((c[..., 2, :] - c[..., 0, :]) + (c[..., 3, :] - c[..., 1, :]))
+    d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    c[..., :2, :] -= clearance_m * d[..., None, :]
+    c[..., 2:, :] += clearance_m * d[..., None, :]
+    return c
+
+
+def _corners_clear(obj, corners: np.ndarray, radius_m: float) -> np.ndarray:
+    """(G,) bool: every corner (G, 4, 3), object frame, lies outside the object's footprint
+    (convex hull of the mesh seen from above) by more than radius_m."""
+    import shapely
+
+    hull = shapely.MultiPoint(np.asarray(obj.mesh.vertices)[:, :2]).convex_hull
+    pts = shapely.points(corners[..., :2].reshape(-1, 2))
+    return (shapely.distance(hull, pts) > radius_m).reshape(corners.shape[:-2] + (4,)).all(axis=-1)
+
+
 def _grasp_candidates(obj, rng):
     """Grasp rectangles (G, 4, 3) on the table plane, object frame, LED order; good (G,)."""
     try:
@@ -597,7 +637,7 @@ def _grasp_candidates(obj, rng):
     except ImportError:
         return _box_grasps(obj)
     g = grasp_candidates(obj, rng)
-    return np.asarray(g.corners), np.asarray(g.good)
+    return np.asarray(g.corners), np.asarray(g.good), tuple(g.reason)
 
 
 def _box_grasps(obj):
@@ -615,4 +655,4 @@ def _box_grasps(obj):
     ])
     c2 = grasp_to_corners(rects)
     corners = np.concatenate([c2, np.zeros(c2.shape[:-1] + (1,))], axis=-1)
-    return corners, np.array([True, True, False, False])
+    return corners, np.array([True, True, False, False]), ("antipodal",) * 2 + ("too_wide", "off_object")

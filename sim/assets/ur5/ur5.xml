@@ -52,7 +52,8 @@
   </asset>
 
   <worldbody>
-    <!-- quat 0 0 0 -1: 180 deg about z, so the body frame is the DH base frame of the real arm. -->
+    <!-- The frame this file is attached in is the DH base frame; the base body is turned 180 deg
+         about z inside it (quat 0 0 0 1), as ur_description's base_link is from base. -->
     <body name="base" quat="0 0 0 1" childclass="ur5">
       <!-- Link masses from the ur_description UR5 URDF; inertias: solid-cylinder approximations
            (radius, length in the comments). -->

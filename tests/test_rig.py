@@ -1,0 +1,301 @@
+"""The rig: scene composition, rendering/compositing, protocol, ground truth, inputs."""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import sim.envs as envs
+from evgrasp.camera import DAVIS240, R_MJCAM_FROM_CV
+from evgrasp.markers import led_on
+from sim.envs import GraspRig, RigConfig, compose
+from sim.envs.rig import ARM_BASE_POS_M, LED_COLOURS, STEP_NAMES, rgb_to_intensity, widen_grasps
+
+import mujoco
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return GraspRig(RigConfig.smoke(object_name="torus_00"), seed=3)
+
+
+def test_public_api():
+    for name in envs.__all__:
+        assert hasattr(envs, name), name
+
+
+def _led_times(rig, n_per_step=6):
+    ts = []
+    for s in rig.steps:
+        if s.leds is not None:
+            ts += list(np.linspace(s.t_start_us, s.t_end_us - 1, n_per_step).astype(np.int64))
+    return ts
+
+
+def test_led_projection_matches_segmentation_centroid(rig):
+    """Projected LED centre vs the centroid of that LED's pixels in a segmentation render,
+    at moving camera poses across both LED steps (issue 2: within 0.5 px)."""
+    f = rig.camera.focal_px
+    W, H = rig.camera.width, rig.camera.height
+    checked, errs = 0, []
+    for t in _led_times(rig):
+        seg = rig.render_segmentation(t)
+        gt = rig.ground_truth([t])
+        which = rig.step_at(t).leds
+        P = gt["cam_pose"][0]
+        for k in range(4):
+            uv = gt["led_px"][0, k]
+            if not gt["led_visible"][0, k] or not (3 <= uv[0] <= W - 4 and 3 <= uv[1] <= H - 4):
+                continue
+            ys, xs = np.nonzero(seg == rig.led_geom[which][k])
+            z = (rig.led_world[which][k] - P[:3, 3]) @ P[:3, 2]
+            area = np.pi * (f * rig.config.led_radius_m / z) ** 2
+            if len(xs) < 0.7 * area:  # partly hidden behind the object: centroid is biased
+                continue
+            errs.append(np.hypot(xs.mean() - uv[0], ys.mean() - uv[1]))
+            checked += 1
+    assert checked >= 20
+    assert max(errs) < 0.5, max(errs)
+
+
+def test_visibility_agrees_with_depth(rig):
+    """led_visible (by ray casting) vs the depth render at the LED's pixel."""
+    agree = n = 0
+    for t in _led_times(rig, 4):
+        depth = rig.render_depth(t)
+        gt = rig.ground_truth([t])
+        P = gt["cam_pose"][0]
+        which = rig.step_at(t).leds
+        for k in range(4):
+            u, v = np.rint(gt["led_px"][0, k]).astype(int)
+            if not (0 <= u < rig.camera.width and 0 <= v < rig.camera.height):
+                assert not gt["led_visible"][0, k]
+                continue
+            z = (rig.led_world[which][k] - P[:3, 3]) @ P[:3, 2]
+            seen = abs(depth[v, u] - z) < 1e-3
+            agree += seen == gt["led_visible"][0, k]
+            n += 1
+    assert n >= 10 and agree == n
+
+
+def test_pinocchio_camera_pose_equals_mujoco(rig):
+    """Same MJCF, two kinematics engines: 1e-6 m / 1e-6 rad at random joint angles."""
+    rng = np.random.default_rng(0)
+    m, d = rig.model, rig.data
+    for _ in range(20):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        d.qpos[:] = rig.qpos[0]
+        d.qpos[rig.arm_qadr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+        R_mj = d.cam_xmat[rig.cam_id].reshape(3, 3) @ R_MJCAM_FROM_CV
+        T_pin = rig.ik.camera_pose(q)
+        assert np.abs(T_pin[:3, 3] - d.cam_xpos[rig.cam_id]).max() < 1e-6
+        dR = T_pin[:3, :3].T @ R_mj
+        angle = np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))
+        assert angle < 1e-6
+
+
+def _dh_fk(q):
+    """UR5 forward kinematics from the standard DH table (Universal Robots)."""
+    d = [0.089159, 0, 0, 0.10915, 0.09465, 0.0823]
+    a = [0, -0.425, -0.39225, 0, 0, 0]
+    alpha = [np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0]
+    T = np.eye(4)
+    for i in range(6):
+        ct, st, ca, sa = np.cos(q[i]), np.sin(q[i]), np.cos(alpha[i]), np.sin(alpha[i])
+        T = T @ np.array([[ct, -st * ca, st * sa, a[i] * ct], [st, ct * ca, -ct * sa, a[i] * st],
+                          [0, sa, ca, d[i]], [0, 0, 0, 1]])
+    return T
+
+
+def test_arm_matches_ur5_dh_parameters(rig):
+    m, d = rig.model, rig.data
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ur5/flange")
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        d.qpos[rig.arm_qadr] = q
+        mujoco.mj_kinematics(m, d)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = d.site_xmat[site].reshape(3, 3), d.site_xpos[site]
+        # The DH base frame is the frame the arm is mounted in (ur5.xml's base body is turned
+        # 180 deg about z inside it, as ur_description's base_link is from base).
+        T_mount = np.eye(4)
+        T_mount[:3, 3] = ARM_BASE_POS_M
+        np.testing.assert_allclose(np.linalg.inv(T_mount) @ T, _dh_fk(q), atol=1e-9)
+
+
+def test_compose_equals_brute_force_render(rig):
+    rng = np.random.default_rng(5)
+    ts = list(rng.integers(0, rig.duration_us, 8)) + _led_times(rig, 2)
+    for t in ts:
+        L = rig.layers(int(t))
+        for _ in range(3):
+            state = rng.random(4) < 0.5
+            np.testing.assert_array_equal(compose(L, state), rig.intensity(int(t), state))
+        np.testing.assert_array_equal(compose(L, rig.led_state(int(t))), rig.intensity(int(t)))
+
+
+def test_led_pixels_are_exact_and_scene_never_saturates(rig):
+    t = _led_times(rig)[2]
+    lit = rig.render_rgb(t, np.ones(4, bool))
+    dark = rig.render_rgb(t, np.zeros(4, bool))
+    seg = rig.render_segmentation(t)
+    led_px = np.isin(seg, rig.led_geom[rig.step_at(t).leds])
+    assert led_px.any()
+    assert dark[~led_px].max() < 255 and lit[~led_px].max() < 255
+    assert dark[~led_px].reshape(-1, 3).sum(-1).min() > 0  # no scene pixel is pure black
+    assert np.all(dark[led_px] == 0)
+    for k, g in enumerate(rig.led_geom[rig.step_at(t).leds]):
+        np.testing.assert_array_equal(lit[seg == g], np.broadcast_to(LED_COLOURS[k] * 255, lit[seg == g].shape))
+
+
+def test_rgb_to_intensity_hand_values():
+    rgb = np.array([[[255, 255, 254], [0, 0, 0], [255, 0, 0], [255, 255, 0]]], dtype=np.uint8)
+    on = np.array([5, 6, 7, 8], dtype=np.float32)
+    y, lid = rgb_to_intensity(rgb, 0.5, on, 0.25)
+    srgb = 254 / 255
+    lin = ((srgb + 0.055) / 1.055) ** 2.4
+    assert y[0, 0] == pytest.approx(0.5 * (0.2126 + 0.7152 + 0.0722 * lin), rel=1e-6)
+    assert y[0, 1] == 0.25 and y[0, 2] == 5 and y[0, 3] == 8
+    assert lid.tolist() == [[-1, -1, 0, 3]]
+
+
+def test_protocol_steps_and_led_state(rig):
+    c = rig.config
+    assert [s.name for s in rig.steps] == list(STEP_NAMES)
+    assert rig.steps[0].t_start_us == 0 and rig.duration_us == rig.steps[-1].t_end_us
+    assert [s.lighting for s in rig.steps] == [c.led_lighting, c.led_lighting, "dark", "bright"]
+    assert [s.leds for s in rig.steps] == ["good", "bad", None, None]
+    for a, b in zip(rig.steps[:-1], rig.steps[1:]):
+        assert b.t_start_us - a.t_end_us == round(c.gap_s * 1e6)
+    for s in rig.steps:
+        assert s.t_end_us - s.t_start_us >= 2 * round(c.motion_period_s * 1e6)
+    t = np.arange(0, rig.duration_us, 37)
+    state = rig.led_state(t)
+    for k in range(4):  # reference: the blink law inside LED steps, off elsewhere
+        ref = np.array([bool(led_on(ti, rig.led_periods_us[k], rig.led_phase_us[k]))
+                        and rig.step_at(ti) is not None and rig.step_at(ti).leds is not None for ti in t[::50]])
+        np.testing.assert_array_equal(state[::50, k], ref)
+
+
+def test_led_switch_times_are_every_change(rig):
+    s = rig.steps[0]
+    t0, t1 = s.t_end_us - 30000, s.t_end_us + 1000
+    t = np.arange(t0 - 1, t1)
+    st = rig.led_state(t)
+    changes = t[1:][np.any(st[1:] != st[:-1], axis=1)]
+    sw = rig.led_switch_times_us(t0, t1)
+    assert set(changes.tolist()) <= set(sw.tolist())
+    assert s.t_end_us in sw.tolist()
+
+
+def test_ground_truth_shapes_and_nan_outside_led_steps(rig):
+    t = np.arange(0, rig.duration_us, 50000)
+    gt = rig.ground_truth(t)
+    G = len(rig.grasps_world)
+    assert gt["cam_pose"].shape == (len(t), 4, 4) and gt["joints"].shape == (len(t), 6)
+    assert gt["object_pose"].shape == (len(t), 7) and gt["grasps_px"].shape == (len(t), G, 4, 2)
+    in_led = np.array([rig.step_at(ti) is not None and rig.step_at(ti).leds is not None for ti in t])
+    assert np.isnan(gt["led_px"][~in_led]).all() and not gt["led_visible"][~in_led].any()
+    assert np.isfinite(gt["led_px"][in_led]).all()
+    np.testing.assert_allclose(np.linalg.norm(gt["object_pose"][:, 3:], axis=1), 1.0, atol=1e-9)
+    # the object rests on the table: bottom stays at z = 0 within the contact tolerance
+    assert np.abs(gt["object_pose"][:, 2]).max() < 2e-3
+    # LED world positions are the chosen grasps' corners, lifted to the LED top
+    for w, i in rig.grasp_index.items():
+        np.testing.assert_allclose(rig.led_world[w][:, :2], rig.grasps_world[i][:, :2])
+    assert rig.grasps_good[rig.grasp_index["good"]] and not rig.grasps_good[rig.grasp_index["bad"]]
+
+
+def test_motion_is_periodic_in_steady_state(rig):
+    T = rig.motion_period_us
+    t = np.arange(0, rig.duration_us - T, 10000)
+    a, b = rig.ground_truth(t)["joints"], rig.ground_truth(t + T)["joints"]
+    # 1e-4 rad moves the image by < 0.03 px (f = 243 px): steady state from t = 0 on.
+    assert np.abs(a - b).max() < 1e-4
+
+
+def test_interpolation_between_physics_steps(rig):
+    t = 1_000_000 + rig.dt_us // 2
+    j = rig.ground_truth([t - rig.dt_us // 2, t, t + rig.dt_us // 2])["joints"]
+    np.testing.assert_allclose(j[1], 0.5 * (j[0] + j[2]), atol=1e-12)
+
+
+def test_same_seed_same_everything():
+    cfg = RigConfig.smoke(object_name="mug_01")
+    a, b = GraspRig(cfg, seed=11), GraspRig(cfg, seed=11)
+    c = GraspRig(cfg, seed=12)
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    np.testing.assert_array_equal(a.led_phase_us, b.led_phase_us)
+    np.testing.assert_array_equal(a.grasps_world, b.grasps_world)
+    assert a.grasp_index == b.grasp_index
+    t = np.arange(0, a.duration_us, 20000)
+    ga, gb = a.ground_truth(t), b.ground_truth(t)
+    for k in ga:
+        np.testing.assert_array_equal(ga[k], gb[k])
+    assert a.config_dict() == b.config_dict()
+    assert not np.array_equal(a.led_phase_us, c.led_phase_us) or a.grasp_index != c.grasp_index
+
+
+def test_config_dict_is_json_and_complete(rig):
+    d = rig.config_dict()
+    s = json.dumps(d)
+    assert json.loads(s)["led_periods_us"] == list(rig.led_periods_us)
+    for f in dataclasses.fields(RigConfig):
+        assert f.name in d
+
+
+def test_no_mujoco_warnings(rig):
+    assert rig.warnings == {}
+    assert all(w.number == 0 for w in rig.data.warning)
+
+
+@pytest.mark.parametrize("kw, what", [
+    (dict(object_name="no_such_object"), "unknown object"),
+    (dict(led_periods_us=(3000, 0, 4400, 5000)), "positive"),
+    (dict(led_periods_us=(3000, 3000, 4400, 5000)), "distinct"),
+    (dict(led_periods_us=(3000, 3800, 4400)), "four"),
+    (dict(camera="davis"), "CameraModel"),
+    (dict(periods_per_step=1), "periods_per_step"),
+    (dict(led_lighting="dim"), "led_lighting"),
+    (dict(motion_period_s=0.0), "motion_period_s"),
+])
+def test_bad_config_one_line_error(kw, what):
+    with pytest.raises(ValueError) as e:
+        RigConfig(**kw)
+    assert what in str(e.value) and "\n" not in str(e.value)
+
+
+def test_zero_resolution_one_line_error():
+    with pytest.raises(ValueError) as e:
+        RigConfig(camera=dataclasses.replace(DAVIS240, width=0))
+    assert "resolution" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_bad_mesh_folders(tmp_path):
+    with pytest.raises(ValueError) as e:
+        RigConfig(object_name="x", mesh_dir=str(tmp_path / "missing"))
+    assert "\n" not in str(e.value)
+    with pytest.raises(ValueError) as e:
+        RigConfig(object_name="x", mesh_dir=str(tmp_path))  # empty folder
+    assert "\n" not in str(e.value)
+
+
+def test_out_of_reach_one_line_error():
+    with pytest.raises(ValueError) as e:
+        GraspRig(RigConfig.smoke(camera_height_m=1.6), seed=0)
+    assert "reach" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_time_outside_episode_is_an_error(rig):
+    with pytest.raises(ValueError):
+        rig.ground_truth([rig.duration_us + 1])
+
+
+def test_widen_grasps_moves_grasping_edges_apart():
+    c = np.array([[[0, 0, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0]]], dtype=float)  # LED1->LED3 along +x
+    w = widen_grasps(c, 0.5)
+    np.testing.assert_allclose(w[0, :, 0], [-0.5, -0.5, 2.5, 2.5])
+    np.testing.assert_allclose(w[0, :, 1], c[0, :, 1])
