@@ -299,3 +299,7 @@ def test_widen_grasps_moves_grasping_edges_apart():
     w = widen_grasps(c, 0.5)
     np.testing.assert_allclose(w[0, :, 0], [-0.5, -0.5, 2.5, 2.5])
     np.testing.assert_allclose(w[0, :, 1], c[0, :, 1])
+
+
+def test_config_duration_matches_rig(rig):
+    assert rig.config.duration_us == rig.duration_us

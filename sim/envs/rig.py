@@ -29,6 +29,7 @@ import mujoco
 from evgrasp.camera import DAVIS240, R_MJCAM_FROM_CV, CameraModel, project
 from evgrasp.markers import DEFAULT_PERIODS_US, check_periods, led_on
 from sim.envs import motion
+from sim.envs.grasps import GraspParams, corners_in_world, grasp_candidates
 from sim.envs.objects import add_object, get_object, resolve_objects
 
 __all__ = ["RigConfig", "Step", "Layers", "GraspRig", "compose", "rgb_to_intensity", "widen_grasps",
@@ -78,6 +79,7 @@ class RigConfig:
     settle_s: float = 1.0                 # simulated before t = 0 (servo transients, object settling)
     timestep_s: float = 0.001             # physics step
     ik_samples_per_period: int = 200
+    grasp_params: GraspParams = GraspParams()
 
     def __post_init__(self):
         if not isinstance(self.camera, CameraModel):
@@ -106,8 +108,16 @@ class RigConfig:
         dt_us = self.timestep_s * 1e6
         if abs(dt_us - round(dt_us)) > 1e-6 or self.timestep_s > 0.002:
             raise ValueError(f"timestep_s must be a whole number of microseconds <= 2 ms, got {self.timestep_s}")
+        if not isinstance(self.grasp_params, GraspParams):
+            raise ValueError("grasp_params must be a sim.envs.grasps.GraspParams")
         if int(self.ik_samples_per_period) < 16:
             raise ValueError(f"ik_samples_per_period must be >= 16, got {self.ik_samples_per_period}")
+
+    @property
+    def duration_us(self) -> int:
+        """Episode length: four steps and three gaps (the settle phase is before t = 0)."""
+        step_us = int(self.periods_per_step) * int(round(self.motion_period_s * 1e6))
+        return 4 * step_us + 3 * int(round(self.gap_s * 1e6))
 
     @classmethod
     def smoke(cls, **kw) -> "RigConfig":
@@ -212,12 +222,11 @@ class GraspRig:
         # --- object and grasps
         self.object = get_object(cfg.object_name, seed=cfg.object_seed, mesh_dir=cfg.mesh_dir)
         self.object_pos0 = np.array([0.0, 0.0, 0.0])  # object centre (com xy) at the world origin
-        corners, good, reason = _grasp_candidates(self.object, rng_grasp)
-        self.grasps_world = widen_grasps(np.asarray(corners, dtype=np.float64), cfg.led_clearance_m) \
-            + self.object_pos0
+        cand = grasp_candidates(self.object, rng_grasp, cfg.grasp_params)
+        self.grasps_world = corners_in_world(widen_grasps(cand.corners, cfg.led_clearance_m), self.object_pos0)
         self.grasps_world[..., 2] = 0.0
-        self.grasps_good = np.asarray(good, dtype=bool)
-        self.grasps_reason = tuple(reason)
+        self.grasps_good = np.asarray(cand.good, dtype=bool)
+        self.grasps_reason = tuple(cand.reason)
         gi, bi = np.flatnonzero(self.grasps_good), np.flatnonzero(~self.grasps_good)
         if len(gi) == 0 or len(bi) == 0:
             raise ValueError(f"object {cfg.object_name!r} has no {'good' if len(gi) == 0 else 'bad'} grasp "
@@ -630,29 +639,3 @@ def _corners_clear(obj, corners: np.ndarray, radius_m: float) -> np.ndarray:
     return (shapely.distance(hull, pts) > radius_m).reshape(corners.shape[:-2] + (4,)).all(axis=-1)
 
 
-def _grasp_candidates(obj, rng):
-    """Grasp rectangles (G, 4, 3) on the table plane, object frame, LED order; good (G,)."""
-    try:
-        from sim.envs.grasps import grasp_candidates
-    except ImportError:
-        return _box_grasps(obj)
-    g = grasp_candidates(obj, rng)
-    return np.asarray(g.corners), np.asarray(g.good), tuple(g.reason)
-
-
-def _box_grasps(obj):
-    """Stand-in until the grasp module exists: rectangles across the footprint's bounding box."""
-    from evgrasp.markers import grasp_to_corners
-
-    lo, hi = obj.mesh.bounds[0], obj.mesh.bounds[1]
-    cx, cy = (lo[:2] + hi[:2]) / 2
-    ex, ey = hi[:2] - lo[:2]
-    rects = np.array([
-        [cx, cy, ey + 0.02, 0.03, 90.0],      # across the narrow side: good
-        [cx + ex / 4, cy, ey + 0.02, 0.03, 90.0],
-        [cx, cy, ex + 0.02, 0.03, 0.0],       # along the long side: bad (too wide)
-        [cx + ex / 2 + 0.04, cy, 0.04, 0.03, 90.0],  # off the object: bad
-    ])
-    c2 = grasp_to_corners(rects)
-    corners = np.concatenate([c2, np.zeros(c2.shape[:-1] + (1,))], axis=-1)
-    return corners, np.array([True, True, False, False]), ("antipodal",) * 2 + ("too_wide", "off_object")
