@@ -173,9 +173,10 @@ class GraspSSD(nn.Module):
             c_mid, c_out = _ch(c_mid, m), _ch(c_out, m)
             nxt = self.feature_hw[2 + k]
             valid = not stride2 and nxt == tuple(s - 2 for s in cur)
+            bn = (lambda c: nn.BatchNorm2d(c)) if config.batch_norm else (lambda c: nn.Identity())
             extras.append(nn.Sequential(
-                nn.Conv2d(c_in, c_mid, 1), nn.ReLU(inplace=True),
-                nn.Conv2d(c_mid, c_out, 3, stride=1 if valid else 2, padding=0 if valid else 1),
+                nn.Conv2d(c_in, c_mid, 1), bn(c_mid), nn.ReLU(inplace=True),
+                nn.Conv2d(c_mid, c_out, 3, stride=1 if valid else 2, padding=0 if valid else 1), bn(c_out),
                 nn.ReLU(inplace=True)))
             c_in, cur = c_out, nxt
             src_ch.append(c_out)

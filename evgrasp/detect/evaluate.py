@@ -1,0 +1,216 @@
+"""Evaluation with the rectangle metric (Section VI-B, VI-C): Tables I and II, bright and dark, and Fig. 15.
+
+    python -m evgrasp.detect.evaluate RUN DATASET_DIR [--split image_wise|object_wise] [--fold F]
+        [--source gt|tracked] [--all-frames] [--out DIR] [--time]
+
+RUN: a checkpoint, a run folder (its last.pt), or a folder of run folders (e.g. one image-wise and one
+object-wise run): each run is evaluated on the test fold of its own split (or --split) of DATASET_DIR's
+splits.json, or on every frame with --all-frames (a dataset the run never saw).  The top-1 prediction
+(highest score) of each frame is checked against the frame's good grasps (multi-grasp + single).
+Writes OUT/results.json, OUT/tables.md and OUT/fig15.png.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from evgrasp import metrics
+
+from .data import SOURCES, SPLITS, read_frames, read_info, read_positives, split_indices
+from .infer import GraspDetector, load_checkpoint
+
+__all__ = ["find_runs", "predict_frames", "evaluate_run", "evaluate", "plot_detections", "time_inference"]
+
+LIGHT = {1: "Light", 0: "Dark"}  # row labels of the paper's tables
+SPLIT_NAMES = {"image_wise": "image-wise", "object_wise": "object-wise"}
+
+
+def find_runs(path) -> list:
+    """Checkpoint files under ``path``: the file itself, RUN/last.pt, or RUN/*/last.pt."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    if (p / "last.pt").exists():
+        return [p / "last.pt"]
+    runs = sorted(p.glob("*/last.pt"))
+    if not runs:
+        raise ValueError(f"no checkpoint at {path}: pass last.pt, a run folder or a folder of run folders")
+    return runs
+
+
+def predict_frames(detector: GraspDetector, frames: np.ndarray, batch: int = 64) -> list:
+    """(N, H, W, 3) merged frames -> list of Detections."""
+    out = []
+    for s in range(0, len(frames), batch):
+        out += detector.predict_batch(frames[s:s + batch])
+    return out
+
+
+def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False) -> dict:
+    """Per-lighting Table I/II accuracies against both annotation sources, for one run."""
+    net, ck = load_checkpoint(ckpt_path)
+    det = GraspDetector(net)
+    split = split or ck.get("split", "image_wise")
+    fold = ck.get("fold", 0) if fold is None else fold
+    info = read_info(dataset_dir)
+    idx = np.arange(info.n_frames) if all_frames else split_indices(dataset_dir, split, fold)[1]
+    frames = read_frames(dataset_dir, idx)
+    dets = predict_frames(det, frames)
+    res = {"checkpoint": str(ckpt_path), "dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold,
+           "frames": "all" if all_frames else "test fold", "n_frames": int(len(idx)), "by_source": {}}
+    for source in info.sources:
+        gts = read_positives(dataset_dir, idx, source)
+        has = np.array([len(g) > 0 for g in gts])
+        src = {"n_without_gt": int((~has).sum())}
+        for light, label in LIGHT.items():
+            sel = np.flatnonzero(has & (info.lighting[idx] == light))
+            if len(sel) == 0:
+                continue
+            src[label] = metrics.paper_tables([dets[i].corners for i in sel], [gts[i] for i in sel],
+                                              [dets[i].scores for i in sel])
+        sel = np.flatnonzero(has)
+        src["All"] = metrics.paper_tables([dets[i].corners for i in sel], [gts[i] for i in sel],
+                                          [dets[i].scores for i in sel])
+        res["by_source"][source] = src
+    res["_cache"] = (idx, frames, dets)
+    return res
+
+
+def time_inference(detector: GraspDetector, frames: np.ndarray, n: int = 100, threads: int = 1) -> dict:
+    """Mean / median ms per frame of GraspDetector.predict (network + decoding + NMS) on ``threads`` cores."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for f in frames[:5]:
+            detector.predict(f)
+        ts = []
+        for i in range(n):
+            t = time.perf_counter()
+            detector.predict(frames[i % len(frames)])
+            ts.append(time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(old)
+    ts = np.array(ts) * 1e3
+    return {"threads": threads, "n": n, "mean_ms": float(ts.mean()), "median_ms": float(np.median(ts)),
+            "p90_ms": float(np.percentile(ts, 90))}
+
+
+def _draw_grasp(ax, corners, lw=1.2, alpha=1.0):
+    c = np.asarray(corners)
+    for (i, j), col in (((0, 1), "red"), ((2, 3), "red"), ((0, 2), "lime"), ((1, 3), "lime")):
+        ax.plot(c[[i, j], 0], c[[i, j], 1], color=col, lw=lw, alpha=alpha)
+
+
+def plot_detections(frames, gts, dets, titles, path, multi_threshold=0.3, max_multi=5):
+    """Fig. 15 layout: per row one frame; columns merged frame, ground truth, top-1, multi-grasp."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    n = len(frames)
+    fig, axes = plt.subplots(n, 4, figsize=(10, 2.0 * n + 0.4), squeeze=False)
+    for r in range(n):
+        for c, name in enumerate(("event frame", "ground truth", "top-1", "multi-grasp")):
+            ax = axes[r, c]
+            ax.imshow(frames[r])
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(name, fontsize=9)
+            if c == 0:
+                ax.set_ylabel(titles[r], fontsize=7)
+            if c == 1:
+                for g in gts[r]:
+                    _draw_grasp(ax, g)
+            if c == 2 and len(dets[r]):
+                _draw_grasp(ax, dets[r].corners[0])
+            if c == 3:
+                d = dets[r]
+                keep = [i for i in range(len(d)) if d.scores[i] >= multi_threshold][:max_multi] or [0]
+                for i in keep:
+                    if len(d):
+                        _draw_grasp(ax, d.corners[i], lw=1.0, alpha=0.9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def evaluate(run, dataset_dir, out=None, split=None, fold=None, source="gt", all_frames=False,
+             n_figure=5, timing=False, seed=0) -> dict:
+    """Evaluate every run under ``run``; write results.json, tables.md, fig15.png to ``out``."""
+    if source not in SOURCES:
+        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    runs = find_runs(run)
+    out = Path(out) if out else (Path(run) if Path(run).is_dir() else Path(run).parent) / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    info = read_info(dataset_dir)
+    results, table_rows, lines = {"runs": []}, {}, []
+    for ck in runs:
+        r = evaluate_run(ck, dataset_dir, split, fold, all_frames)
+        idx, frames, dets = r.pop("_cache")
+        name = SPLIT_NAMES[r["split"]]
+        if source not in r["by_source"]:
+            raise ValueError(f"{dataset_dir} has no '{source}' annotations; choose --source from {info.sources}")
+        for label in ("Light", "Dark"):
+            if label in r["by_source"][source]:
+                table_rows.setdefault(label, {})[name] = r["by_source"][source][label]
+        for s, v in r["by_source"].items():
+            a = v["All"]["table1"]["accuracy"][0]
+            lines.append(f"| {name} | {Path(ck).parent.name} | {s} | {v['All']['n_images']} | {100 * a:.1f} |")
+        if timing:
+            r["inference"] = time_inference(GraspDetector(load_checkpoint(ck)[0]), frames)
+        results["runs"].append(r)
+        # Fig. 15: one frame per test object, several objects.
+        gts = read_positives(dataset_dir, idx, source)
+        rng = np.random.default_rng(seed)
+        objs = np.unique(info.object_id[idx])
+        pick = []
+        for o in rng.permutation(objs)[:n_figure]:
+            cand = np.flatnonzero((info.object_id[idx] == o) & np.array([len(g) > 0 for g in gts]))
+            if len(cand):
+                pick.append(int(cand[len(cand) // 2]))
+        if pick:
+            titles = [f"{info.objects[info.object_id[idx[i]]] if info.objects else info.object_id[idx[i]]}\n"
+                      f"{LIGHT[int(info.lighting[idx[i]])].lower()}" for i in pick]
+            plot_detections(frames[pick], [gts[i] for i in pick], [dets[i] for i in pick], titles,
+                            out / f"fig15_{r['split']}.png")
+    md = [f"Top-1 accuracy on `{dataset_dir}` against the `{source}` annotations "
+          f"({'all frames' if all_frames else 'test folds'}).", "",
+          metrics.tables_markdown(table_rows), "",
+          "Accuracy at (Jaccard 25%, 30°) against each annotation source:", "",
+          "| split | run | annotations | frames | accuracy (%) |", "|---|---|---|---|---|", *lines]
+    for r in results["runs"]:
+        if "inference" in r:
+            t = r["inference"]
+            md += ["", f"Inference ({Path(r['checkpoint']).parent.name}): {t['mean_ms']:.1f} ms mean, "
+                   f"{t['median_ms']:.1f} ms median per frame on {t['threads']} thread(s)."]
+    results["tables"] = table_rows
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    (out / "tables.md").write_text("\n".join(md) + "\n")
+    return results
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="Evaluate grasp detectors with the rectangle metric (Tables I, II).")
+    ap.add_argument("run", help="checkpoint, run folder, or folder of run folders")
+    ap.add_argument("dataset", help="assembled dataset folder")
+    ap.add_argument("--split", choices=SPLITS, help="default: each run's own split")
+    ap.add_argument("--fold", type=int)
+    ap.add_argument("--source", default="gt", choices=SOURCES, help="annotations for the tables")
+    ap.add_argument("--all-frames", action="store_true", help="evaluate every frame, not a test fold")
+    ap.add_argument("--out", help="output folder (default RUN/eval)")
+    ap.add_argument("--time", action="store_true", help="also time single-core inference")
+    a = ap.parse_args(argv)
+    evaluate(a.run, a.dataset, a.out, a.split, a.fold, a.source, a.all_frames, timing=a.time)
+    out = Path(a.out) if a.out else (Path(a.run) if Path(a.run).is_dir() else Path(a.run).parent) / "eval"
+    print((out / "tables.md").read_text())
+
+
+if __name__ == "__main__":
+    main()

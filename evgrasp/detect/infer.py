@@ -1,0 +1,121 @@
+"""Inference: checkpoint -> GraspDetector.predict(frame) -> grasps sorted by score (Section V-A, V-C).
+
+A detection is a default box decoded to (cx, cy, w, h) and rotated by its angle class's bin-centre
+angle: the grasp (cx, cy, w, h, theta) and its corners in LED order (evgrasp.markers).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from evgrasp.markers import grasp_to_corners
+
+from .box_utils import decode, label_to_angle, nms, point_form
+from .data import frame_to_tensor
+from .model import DetectorConfig, GraspSSD, build_detector
+
+__all__ = ["Detections", "GraspDetector", "load_checkpoint", "postprocess"]
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Grasps of one frame, best first. grasps (K, 5) [cx, cy, w, h, theta_deg] pixels; corners (K, 4, 2);
+    scores (K,) softmax probability of the angle class; labels (K,) 1..C."""
+    grasps: np.ndarray
+    corners: np.ndarray
+    scores: np.ndarray
+    labels: np.ndarray
+
+    def __len__(self):
+        return len(self.scores)
+
+    def top(self, k: int = 1) -> "Detections":
+        return Detections(self.grasps[:k], self.corners[:k], self.scores[:k], self.labels[:k])
+
+
+def postprocess(loc: torch.Tensor, conf: torch.Tensor, priors: torch.Tensor, config: DetectorConfig,
+                width_px: int, height_px: int, score_threshold: float = 0.05, nms_iou: float = 0.45,
+                max_detections: int = 50, top_k: int = 200) -> Detections:
+    """One image's head outputs loc (P, 4), conf (P, C+1) logits -> Detections in pixels of a
+    width_px x height_px frame.  Per-class NMS on the axis-aligned boxes (SSD), then sorted by score."""
+    boxes = decode(loc, priors, config.variances)  # (P, 4) normalised center form
+    probs = torch.softmax(conf, dim=-1)[:, 1:]  # (P, C)
+    scores, cls = probs.max(dim=1)
+    keep = scores > score_threshold
+    if keep.sum() == 0:  # always return at least the best default box
+        keep = scores == scores.max()
+    boxes, scores, cls = boxes[keep], scores[keep], cls[keep] + 1
+    order = scores.argsort(descending=True)[:top_k]
+    boxes, scores, cls = boxes[order], scores[order], cls[order]
+    pf = point_form(boxes)
+    # Offset each class far apart so one NMS call works per class.
+    kept = nms(pf + cls[:, None].to(pf.dtype) * 4.0, scores, nms_iou, top_k)[:max_detections]
+    b = boxes[kept].double().numpy() * np.array([width_px, height_px, width_px, height_px])
+    lab = cls[kept].numpy()
+    theta = label_to_angle(lab, config.num_angle_bins)
+    grasps = np.concatenate([b, theta[:, None]], axis=1).reshape(-1, 5)
+    return Detections(grasps, grasp_to_corners(grasps).reshape(-1, 4, 2), scores[kept].double().numpy(), lab)
+
+
+def load_checkpoint(path, map_location="cpu"):
+    """(network in eval mode, checkpoint dict). ``path``: a checkpoint file or a run folder (its last.pt)."""
+    p = Path(path)
+    if p.is_dir():
+        for name in ("last.pt",):
+            if (p / name).exists():
+                p = p / name
+                break
+        else:
+            raise ValueError(f"no last.pt in {path}; pass a run folder written by evgrasp.detect.train")
+    ckpt = torch.load(p, map_location=map_location, weights_only=False)
+    if "model" not in ckpt or "config" not in ckpt:
+        raise ValueError(f"{p} is not a detector checkpoint (needs 'model' and 'config')")
+    net = build_detector(DetectorConfig.from_dict(ckpt["config"]))
+    net.load_state_dict(ckpt["model"])
+    return net.eval(), ckpt
+
+
+class GraspDetector:
+    """Thin wrapper: a trained GraspSSD + post-processing.
+
+    GraspDetector.from_checkpoint(path).predict(merged (H, W, 3) uint8) -> Detections, best first;
+    predict(events, t0_us=..., t1_us=...) encodes the window with evgrasp.encode.merged first.
+    """
+
+    def __init__(self, net: GraspSSD, score_threshold: float = 0.05, nms_iou: float = 0.45,
+                 max_detections: int = 50):
+        self.net = net.eval()
+        self.config = net.config
+        self.score_threshold, self.nms_iou, self.max_detections = score_threshold, nms_iou, max_detections
+
+    @classmethod
+    def from_checkpoint(cls, path, **kw) -> "GraspDetector":
+        return cls(load_checkpoint(path)[0], **kw)
+
+    def _as_frame(self, frame, t0_us, t1_us, width, height) -> np.ndarray:
+        a = np.asarray(frame)
+        if a.dtype.names is not None:  # an event array
+            if t0_us is None or t1_us is None:
+                raise ValueError("predict(events, ...) needs the window t0_us and t1_us in microseconds")
+            from evgrasp import encode  # the encoding stage; imported only when events are given
+            return encode.merged(a, t0_us, t1_us, width, height)
+        if a.ndim != 3 or a.shape[2] != 3:
+            raise ValueError(f"a merged frame must be (H, W, 3) uint8 [Frequency, SAE, LIF], got shape {a.shape}")
+        return a
+
+    @torch.no_grad()
+    def predict_batch(self, frames: np.ndarray) -> list:
+        """(B, H, W, 3) uint8 merged frames -> list of Detections."""
+        frames = np.asarray(frames)
+        h, w = frames.shape[1:3]
+        loc, conf = self.net(frame_to_tensor(frames, self.config.input_hw))
+        return [postprocess(loc[i], conf[i], self.net.priors, self.config, w, h, self.score_threshold,
+                            self.nms_iou, self.max_detections) for i in range(len(frames))]
+
+    def predict(self, frame, t0_us: int | None = None, t1_us: int | None = None, width: int = 240,
+                height: int = 180) -> Detections:
+        """One merged frame (H, W, 3) uint8, or an event array with its window -> Detections, best first."""
+        return self.predict_batch(self._as_frame(frame, t0_us, t1_us, width, height)[None])[0]

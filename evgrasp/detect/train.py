@@ -1,0 +1,243 @@
+"""Training of the grasp detector (Section VI-A): SGD on L = (L_c + alpha L_r) / N, eq. (14).
+
+    python -m evgrasp.detect.train DATASET_DIR --out RUN_DIR [--split image_wise|object_wise] [--fold 0]
+        [--config cpu|paper] [--epochs E] [--batch-size B] [--lr LR] [--seed S] [--resume]
+
+RUN_DIR gets last.pt (written every epoch, atomically), history.csv and loss.png.  Training frames are the
+fold's train set; its test set is only used for a monitoring loss, never for choosing the model.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .box_utils import match
+from .data import SOURCES, SPLITS, GraspFrames, collate, split_indices
+from .loss import MultiBoxLoss
+from .model import PRESETS, DetectorConfig, build_detector
+
+__all__ = ["TrainConfig", "TRAIN_PRESETS", "train", "match_batch"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings.  ``paper``: batch 32, SGD lr 0.002, 240 epochs (Section VI-A)."""
+    epochs: int = 240
+    batch_size: int = 32
+    lr: float = 0.002
+    momentum: float = 0.9
+    weight_decay: float = 5e-4
+    warmup_epochs: int = 1  # linear warm-up, then cosine decay to 1% of lr
+    augment: bool = True  # flips, rotations, shifts (grasps move with the frame)
+    max_rot_deg: float = 180.0
+    source: str = "tracked"  # annotations to learn from: "tracked" (the pipeline's) or "gt"
+    match_threshold: float = 0.5  # SSD default-box matching Jaccard
+    neg_pos_ratio: float = 3.0
+    alpha: float = 1.0
+    clip_grad_norm: float = 10.0  # 0 = off; guards the first steps of training from scratch
+    max_minutes: float = 0.0  # > 0: stop after the epoch that passes this wall time (schedule kept)
+
+    def __post_init__(self):
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}")
+        if self.lr <= 0 or self.weight_decay < 0 or not 0 <= self.momentum < 1:
+            raise ValueError(f"need lr > 0, weight_decay >= 0, 0 <= momentum < 1; got {self.lr}, "
+                             f"{self.weight_decay}, {self.momentum}")
+        if self.source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
+        if not 0 < self.match_threshold < 1:
+            raise ValueError(f"match_threshold must be in (0, 1), got {self.match_threshold}")
+
+
+TRAIN_PRESETS = {
+    "paper": TrainConfig(),
+    # Two CPU cores, about an hour on a few thousand frames: BatchNorm lets a larger lr work from scratch.
+    "cpu": TrainConfig(epochs=30, batch_size=16, lr=0.02),
+}
+
+
+def match_batch(boxes, labels, priors, threshold=0.5, variances=(0.1, 0.2)):
+    """Lists of per-image (G_i, 4) / (G_i,) targets -> (loc_t (B, P, 4), conf_t (B, P))."""
+    pairs = [match(b, l, priors, threshold, variances) for b, l in zip(boxes, labels)]
+    return torch.stack([p[0] for p in pairs]), torch.stack([p[1] for p in pairs])
+
+
+def _lr_at(step: int, total: int, warmup: int, lr: float) -> float:
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    f = (step - warmup) / max(1, total - warmup)
+    return lr * (0.01 + 0.99 * 0.5 * (1 + np.cos(np.pi * min(1.0, f))))
+
+
+def _save_atomic(obj, path: Path):
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _write_curves(history: list, run_dir: Path, png: bool = True):
+    if not history:
+        return
+    keys = list(history[0].keys())
+    with open(run_dir / "history.csv.tmp", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(history)
+    os.replace(run_dir / "history.csv.tmp", run_dir / "history.csv")
+    if not png:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ep = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for k, style in (("loss", "-"), ("loss_c", "--"), ("loss_r", ":"), ("test_loss", "-")):
+        if k in keys:
+            ax.plot(ep, [h[k] for h in history], style, label=k)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss (eq. 14)")
+    ax.set_yscale("log")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(run_dir / "loss.png", dpi=100)
+    plt.close(fig)
+
+
+@torch.no_grad()
+def _eval_loss(net, loader, criterion, tc) -> float:
+    net.eval()
+    tot, n = 0.0, 0
+    for x, boxes, labels in loader:
+        loc_t, conf_t = match_batch(boxes, labels, net.priors, tc.match_threshold, net.config.variances)
+        loss, _, _ = criterion(*net(x), loc_t, conf_t)
+        tot += float(loss) * len(x)
+        n += len(x)
+    net.train()
+    return tot / max(n, 1)
+
+
+def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split: str = "image_wise",
+          fold: int = 0, seed: int = 0, resume: bool = False, vgg_weights=None, max_train_frames: int = 0,
+          progress: bool = True, log=print, plot_every: int = 1) -> list:
+    """Train and return the history (list of per-epoch dicts).  See the module docstring."""
+    from tqdm import tqdm
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    train_idx, test_idx = split_indices(dataset_dir, split, fold)
+    if max_train_frames:
+        train_idx = np.sort(rng.choice(train_idx, min(max_train_frames, len(train_idx)), replace=False))
+    net = build_detector(detector, vgg_weights=vgg_weights)
+    criterion = MultiBoxLoss(detector.num_classes, tc.neg_pos_ratio, tc.alpha)
+    opt = torch.optim.SGD(net.parameters(), lr=tc.lr, momentum=tc.momentum, weight_decay=tc.weight_decay)
+    aug_rng = np.random.default_rng(rng.integers(2**63)) if tc.augment else None
+    ds = GraspFrames(dataset_dir, train_idx, detector.input_hw, detector.num_angle_bins, tc.source, aug_rng,
+                     tc.max_rot_deg)
+    mon_idx = test_idx if len(test_idx) <= 256 else np.sort(rng.choice(test_idx, 256, replace=False))
+    mon = GraspFrames(dataset_dir, mon_idx, detector.input_hw, detector.num_angle_bins, tc.source) \
+        if len(mon_idx) else None
+    gen = torch.Generator().manual_seed(seed)
+    loader = torch.utils.data.DataLoader(ds, batch_size=tc.batch_size, shuffle=True, collate_fn=collate,
+                                         generator=gen, drop_last=len(ds) > tc.batch_size)
+    mon_loader = torch.utils.data.DataLoader(mon, batch_size=64, collate_fn=collate) if mon else None
+    steps_per_epoch = len(loader)
+    total = steps_per_epoch * tc.epochs
+    history, start_epoch = [], 0
+    ckpt_path = run_dir / "last.pt"
+    if resume and ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if DetectorConfig.from_dict(ck["config"]) != detector:
+            raise ValueError(f"{ckpt_path} was trained with another detector config; use a new --out or drop --resume")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        gen.set_state(ck["torch_generator"])
+        if aug_rng is not None and ck.get("aug_rng") is not None:
+            aug_rng.bit_generator.state = ck["aug_rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        history, start_epoch = ck["history"], ck["epoch"]
+        log(f"resumed from {ckpt_path} at epoch {start_epoch}")
+    meta = {"dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold, "seed": seed,
+            "train": dataclasses.asdict(tc), "n_train": int(len(train_idx)), "n_test": int(len(test_idx))}
+    (run_dir / "run.json").write_text(json.dumps({**meta, "detector": detector.to_dict()}, indent=1))
+    t_start = time.time()
+    net.train()
+    for epoch in range(start_epoch, tc.epochs):
+        sums, n_img, t0 = np.zeros(3), 0, time.time()
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", disable=not progress, leave=False)
+        for it, (x, boxes, labels) in enumerate(bar):
+            step = epoch * steps_per_epoch + it
+            for g in opt.param_groups:
+                g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr)
+            loc_t, conf_t = match_batch(boxes, labels, net.priors, tc.match_threshold, detector.variances)
+            loss, lc, lr_ = criterion(*net(x), loc_t, conf_t)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if tc.clip_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(net.parameters(), tc.clip_grad_norm)
+            opt.step()
+            sums += np.array([loss.item(), lc.item(), lr_.item()]) * len(x)
+            n_img += len(x)
+            bar.set_postfix(loss=f"{loss.item():.3f}")
+        row = {"epoch": epoch + 1, "loss": sums[0] / n_img, "loss_c": sums[1] / n_img, "loss_r": sums[2] / n_img,
+               "lr": opt.param_groups[0]["lr"], "seconds": time.time() - t0}
+        if mon_loader is not None:
+            row["test_loss"] = _eval_loss(net, mon_loader, criterion, tc)
+        history.append(row)
+        _save_atomic({"model": net.state_dict(), "optimizer": opt.state_dict(), "config": detector.to_dict(),
+                      "epoch": epoch + 1, "history": history, "torch_generator": gen.get_state(),
+                      "torch_rng": torch.get_rng_state(),
+                      "aug_rng": aug_rng.bit_generator.state if aug_rng is not None else None, **meta}, ckpt_path)
+        last = epoch + 1 == tc.epochs or (tc.max_minutes > 0 and (time.time() - t_start) / 60 > tc.max_minutes)
+        _write_curves(history, run_dir, png=last or (epoch + 1) % plot_every == 0)
+        log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        if tc.max_minutes > 0 and (time.time() - t_start) / 60 > tc.max_minutes:
+            log(f"stopping after epoch {epoch + 1}: time limit {tc.max_minutes} min reached")
+            break
+    return history
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="Train the grasp detector (Sections V-VI).")
+    ap.add_argument("dataset", help="assembled dataset folder (dataset.h5 + splits.json)")
+    ap.add_argument("--out", required=True, help="run folder")
+    ap.add_argument("--split", default="image_wise", choices=SPLITS)
+    ap.add_argument("--fold", type=int, default=0)
+    ap.add_argument("--config", default="cpu", choices=sorted(PRESETS))
+    ap.add_argument("--epochs", type=int)
+    ap.add_argument("--batch-size", type=int)
+    ap.add_argument("--lr", type=float)
+    ap.add_argument("--source", choices=SOURCES)
+    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
+    ap.add_argument("--max-train-frames", type=int, default=0, help="subsample the training set (0 = all)")
+    ap.add_argument("--vgg-weights", help="ImageNet VGG16 state dict (torchvision or ssd.pytorch layout)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    tc = TRAIN_PRESETS[a.config]
+    over = {k: v for k, v in dict(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, source=a.source,
+                                  max_minutes=a.max_minutes).items() if v is not None}
+    if a.no_augment:
+        over["augment"] = False
+    tc = dataclasses.replace(tc, **over)
+    train(a.dataset, a.out, PRESETS[a.config], tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
+          a.max_train_frames, progress=not a.no_progress)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,187 @@
+"""Detector data, training, inference and evaluation on tiny synthetic dataset folders."""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from evgrasp import metrics
+from evgrasp.detect.data import (GraspFrames, augment, positive_corners, read_frames, read_info, read_positives,
+                                 split_indices)
+from evgrasp.detect.evaluate import evaluate
+from evgrasp.detect.infer import GraspDetector, load_checkpoint
+from evgrasp.detect.model import CPU
+from evgrasp.detect.synthetic import SyntheticConfig, write_synthetic_dataset
+from evgrasp.detect.train import TrainConfig, main as train_main, train
+from evgrasp.markers import corners_to_grasp, grasp_to_corners
+
+TINY = dataclasses.replace(CPU, input_hw=(64, 96), width_mult=0.125)
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    return write_synthetic_dataset(tmp_path_factory.mktemp("ds"),
+                                   SyntheticConfig(n_objects=2, frames_per_episode=2, k_folds=2), seed=1)
+
+
+@pytest.fixture(scope="module")
+def overfit_run(tiny_dataset, tmp_path_factory):
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("run")
+    tc = TrainConfig(epochs=40, batch_size=4, lr=0.02, augment=False, warmup_epochs=5, source="gt")
+    hist = train(tiny_dataset, run, TINY, tc, split="object_wise", fold=0, seed=0, progress=False,
+                 log=lambda s: None, plot_every=10**9)
+    return run, hist
+
+
+def test_layout_reader(tiny_dataset):
+    info = read_info(tiny_dataset)
+    assert (info.n_frames, info.height, info.width) == (8, 180, 240)
+    assert set(info.lighting.tolist()) == {0, 1} and info.sources == ("tracked", "gt")
+    splits = json.loads((tiny_dataset / "splits.json").read_text())
+    for split in ("image_wise", "object_wise"):
+        tr, te = split_indices(tiny_dataset, split, 1)
+        assert sorted(np.concatenate([tr, te]).tolist()) == list(range(8))
+        assert te.tolist() == sorted(splits[split]["folds"][1])
+    tr, te = split_indices(tiny_dataset, "object_wise", 0)
+    assert not set(info.object_id[tr]) & set(info.object_id[te])  # object-wise: no object on both sides
+    with pytest.raises(ValueError):
+        split_indices(tiny_dataset, "object_wise", 5)
+    frames = read_frames(tiny_dataset, [5, 2, 3])
+    assert np.array_equal(frames[0], read_frames(tiny_dataset, [5])[0])
+
+
+def test_positive_corners_takes_good_multi_and_single():
+    rect = grasp_to_corners(np.array([10.0, 10, 4, 2, 0]))
+    multi = np.stack([rect, rect + 1, np.full((4, 2), np.nan)])
+    good = np.full((4, 2), np.nan)
+    p = positive_corners(good, multi, np.array([True, False, True]))
+    assert p.shape == (1, 4, 2) and np.allclose(p[0], rect)
+    p2 = positive_corners(rect + 5, multi, np.array([True, True, False]))
+    assert p2.shape == (3, 4, 2) and np.allclose(p2[2], rect + 5)
+
+
+def test_augment_moves_grasps_with_the_frame():
+    # A filled rotated rectangle = the grasp itself: after augmentation it must still cover the
+    # transformed grasp (pixels inside lit, pixels well outside dark), for any flip / rotation / shift.
+    import cv2
+    frame = np.zeros((180, 240, 3), np.uint8)
+    g = np.array([120.0, 90, 60, 24, 30])
+    c = grasp_to_corners(g)
+    cv2.fillPoly(frame, [np.round(c[[0, 1, 3, 2]]).astype(np.int32)], (255, 255, 255))
+    for seed in range(6):
+        out, c2 = augment(frame, c[None], np.random.default_rng(seed), max_shift=0.05)
+        g2 = corners_to_grasp(c2[0])
+        assert g2[2:4] == pytest.approx(g[2:4], abs=1e-6)  # rigid: opening and plate length kept
+        inner = grasp_to_corners(np.r_[g2[:2], g2[2] - 6, g2[3] - 6, g2[4]])
+        outer = grasp_to_corners(np.r_[g2[:2], g2[2] + 8, g2[3] + 8, g2[4]])
+        m_in, m_out = np.zeros((180, 240), np.uint8), np.zeros((180, 240), np.uint8)
+        cv2.fillPoly(m_in, [np.round(inner[[0, 1, 3, 2]]).astype(np.int32)], 1)
+        cv2.fillPoly(m_out, [np.round(outer[[0, 1, 3, 2]]).astype(np.int32)], 1)
+        assert out[..., 0][m_in > 0].min() > 100
+        assert out[..., 0][m_out == 0].max() < 100
+    assert np.array_equal(frame[0, 0], [0, 0, 0])  # input untouched
+
+
+def test_dataset_targets_are_reset_boxes(tiny_dataset):
+    ds = GraspFrames(tiny_dataset, [0], TINY.input_hw, 19, "gt")
+    x, boxes, labels = ds[0]
+    assert x.shape == (3, 64, 96)
+    g = corners_to_grasp(read_positives(tiny_dataset, [0], "gt")[0])
+    np.testing.assert_allclose(boxes[:, 0].numpy() * 240, g[:, 0] - g[:, 2] / 2, atol=1e-3)
+    np.testing.assert_allclose(boxes[:, 3].numpy() * 180, g[:, 1] + g[:, 3] / 2, atol=1e-3)
+    assert labels.tolist() == (np.floor(g[:, 4] / (180 / 19)).astype(int) + 1).tolist()
+
+
+def test_tiny_training_overfits(overfit_run, tiny_dataset):
+    run, hist = overfit_run
+    assert hist[-1]["loss"] < 0.5 * hist[0]["loss"]
+    assert (run / "history.csv").exists() and (run / "loss.png").exists()
+    tr, _ = split_indices(tiny_dataset, "object_wise", 0)
+    det = GraspDetector.from_checkpoint(run)
+    dets = det.predict_batch(read_frames(tiny_dataset, tr))
+    ok = metrics.top1_correct([d.corners for d in dets], read_positives(tiny_dataset, tr, "gt"))
+    assert ok.all()
+
+
+def test_predict_output_is_sorted_rotated_boxes(overfit_run, tiny_dataset):
+    run, _ = overfit_run
+    det = GraspDetector.from_checkpoint(run / "last.pt")
+    d = det.predict(read_frames(tiny_dataset, [0])[0])
+    assert len(d) >= 1 and np.all(np.diff(d.scores) <= 0)
+    assert np.allclose(d.corners, grasp_to_corners(d.grasps))
+    width = 180 / 19
+    assert np.allclose(d.grasps[:, 4], (d.labels - 0.5) * width)
+    with pytest.raises(ValueError):
+        det.predict(np.zeros((180, 240)))
+    with pytest.raises(ValueError):
+        load_checkpoint(tiny_dataset)
+
+
+def test_predict_from_events_matches_merged_frame(overfit_run):
+    encode = pytest.importorskip("evgrasp.encode")
+    from evgrasp.events import make_events
+    run, _ = overfit_run
+    rng = np.random.default_rng(0)
+    n = 3000
+    ev = make_events(np.sort(rng.integers(0, 20000, n)), rng.integers(100, 140, n), rng.integers(70, 110, n),
+                     rng.integers(0, 2, n))
+    det = GraspDetector.from_checkpoint(run)
+    a = det.predict(ev, t0_us=0, t1_us=20000, width=240, height=180)
+    b = det.predict(encode.merged(ev, 0, 20000, 240, 180))
+    assert np.allclose(a.grasps, b.grasps) and np.allclose(a.scores, b.scores)
+    with pytest.raises(ValueError):
+        det.predict(ev)
+
+
+def test_resume_continues_identically(tiny_dataset, tmp_path):
+    torch.set_num_threads(1)
+    tc = TrainConfig(epochs=2, batch_size=2, lr=0.01, augment=True, warmup_epochs=1)
+    kw = dict(split="image_wise", fold=0, seed=3, progress=False, log=lambda s: None, plot_every=10**9)
+    train(tiny_dataset, tmp_path / "a", TINY, tc, **kw)
+    train(tiny_dataset, tmp_path / "b", TINY, dataclasses.replace(tc, epochs=1), **kw)
+    ck = torch.load(tmp_path / "b" / "last.pt", weights_only=False)
+    assert ck["epoch"] == 1
+    # resume: same schedule as run "a" (2 epochs), picking up at epoch 1
+    hist = train(tiny_dataset, tmp_path / "b", TINY, tc, resume=True, **kw)
+    assert len(hist) == 2
+    a = torch.load(tmp_path / "a" / "last.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "b" / "last.pt", weights_only=False)["model"]
+    for k in a:
+        assert torch.allclose(a[k].float(), b[k].float(), atol=1e-6), k
+    assert not list((tmp_path / "b").glob("*.tmp"))
+
+
+def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
+    torch.set_num_threads(1)
+    run, _ = overfit_run
+    train_main([str(tiny_dataset), "--out", str(tmp_path / "runs" / "img"), "--epochs", "1", "--no-progress",
+                "--batch-size", "4", "--split", "image_wise"])
+    import shutil
+    shutil.copytree(run, tmp_path / "runs" / "obj")
+    res = evaluate(tmp_path / "runs", tiny_dataset, tmp_path / "eval", source="gt")
+    assert {r["split"] for r in res["runs"]} == {"image_wise", "object_wise"}
+    md = (tmp_path / "eval" / "tables.md").read_text()
+    assert "Table I" in md and "Table II" in md and "image-wise 25%" in md
+    assert (tmp_path / "eval" / "fig15_object_wise.png").exists()
+    # Independent recomputation of one cell: object-wise, dark frames, (25 %, 30 deg) against gt.
+    r = next(r for r in res["runs"] if r["split"] == "object_wise")
+    _, te = split_indices(tiny_dataset, "object_wise", 0)
+    info = read_info(tiny_dataset)
+    dark = te[info.lighting[te] == 0]
+    det = GraspDetector.from_checkpoint(run)
+    dets = [det.predict(f) for f in read_frames(tiny_dataset, dark)]
+    gts = read_positives(tiny_dataset, dark, "gt")
+    exp = np.mean([metrics.is_correct(d.corners[0], g) for d, g in zip(dets, gts)])
+    assert r["by_source"]["gt"]["Dark"]["table1"]["accuracy"][0] == pytest.approx(exp)
+    assert json.loads((tmp_path / "eval" / "results.json").read_text())["tables"]["Dark"]["object-wise"]
+
+
+def test_train_config_errors():
+    with pytest.raises(ValueError):
+        TrainConfig(epochs=0)
+    with pytest.raises(ValueError):
+        TrainConfig(source="manual")
+    with pytest.raises(ValueError):
+        TrainConfig(lr=-1)
