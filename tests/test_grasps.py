@@ -182,6 +182,19 @@ def test_every_object_has_good_and_bad_matching_reference(name):
     _check_against_reference(obj, g)
 
 
+def test_user_polygon_prism_opens_across_flats(tmp_path):
+    """A 32-gon puck from a user STL: antipodal grasps close on parallel faces, opening 2 r cos(pi/32)."""
+    from sim.envs.objects import load_mesh_folder
+    r = 0.03
+    trimesh.creation.cylinder(radius=r, height=0.025, sections=32).export(tmp_path / "puck.stl")
+    obj = load_mesh_folder(tmp_path)["puck"]
+    g = grasp_candidates(obj, np.random.default_rng(2))
+    assert g.good.sum() == 6
+    np.testing.assert_allclose(g.opening_m[g.good], 2 * r * np.cos(np.pi / 32), atol=2e-6)  # float32 STL
+    assert "too_wide" not in g.reason  # 60 mm across corners < 85 mm
+    assert np.all(np.diff(np.max(g.angle_deg[g.good], axis=1)) >= 0)  # best first
+
+
 def test_deterministic_given_rng():
     obj = build_object("l_shape_02")
     a = grasp_candidates(obj, np.random.default_rng(9))

@@ -275,7 +275,7 @@ def _classify(ev, params):
 
 def grasp_candidates(obj: ObjectSpec, rng: np.random.Generator, params: GraspParams = GraspParams(),
                      n_good: int = 6, n_bad: int = 6, batch: int = 32) -> Grasps:
-    """Up to n_good good and n_bad bad grasps of `obj` (Grasps, good ones first).
+    """Up to n_good good and n_bad bad grasps of `obj` (Grasps, good ones first, best first).
 
     Good: antipodal sampling -- a surface point with a near-horizontal normal n sets the closing
     line d = -n through it; kept when both first-touch normals are inside the friction cone
@@ -350,7 +350,8 @@ def grasp_candidates(obj: ObjectSpec, rng: np.random.Generator, params: GraspPar
         hgt.append(rec["height"])
         ang.append(rec["angle"])
 
-    for rec in picked["antipodal"]:
+    # best first: the smallest worst-contact angle (the rig shows grasp 0 with the LEDs)
+    for rec in sorted(picked["antipodal"], key=lambda q: max(q["angle"])):
         add(rec, "antipodal")
     queues = {"unstable_axis": list(picked["unstable_axis"]), "too_wide": list(picked["too_wide"]),
               "off_object": list(off)}
@@ -388,3 +389,25 @@ def corners_in_world(corners: np.ndarray, pos, yaw_rad: float = 0.0) -> np.ndarr
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return np.asarray(corners, dtype=np.float64) @ rz.T + np.asarray(pos, dtype=np.float64)
+
+
+def _main():  # python -m sim.envs.grasps: per-object grasp statistics and timing
+    import time
+
+    from .objects import OBJECT_NAMES, build_object
+
+    t_all, counts = 0.0, {}
+    for name in OBJECT_NAMES:
+        obj = build_object(name)
+        t0 = time.perf_counter()
+        g = grasp_candidates(obj, np.random.default_rng(0))
+        dt = time.perf_counter() - t0
+        t_all += dt
+        for r in g.reason:
+            counts[r] = counts.get(r, 0) + 1
+        print(f"{name:12s} {dt * 1e3:7.1f} ms  good {int(g.good.sum())}  bad {list(g.reason[int(g.good.sum()):])}")
+    print(f"total {t_all:.2f} s for {len(OBJECT_NAMES)} objects; grasps by reason {counts}")
+
+
+if __name__ == "__main__":
+    _main()
