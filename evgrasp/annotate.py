@@ -118,15 +118,23 @@ class HomographyParams:
 
     ransac_px: reprojection threshold; the tracked LEDs are ~1 px accurate, so
     3 px accepts good points and rejects a marker locked on a reflection.
-    min_points: 4 is the minimum for a homography (eq. 16).
+    min_points: 4 is the minimum for a homography (eq. 16); with exactly 4 the
+    fit is exact and nothing checks it, so the plausibility test below matters.
+    max_area_ratio: a homography is rejected (NaN) when it changes the local area
+    at the points' centroid by more than this factor either way, flips
+    orientation, or sends a point to or behind the horizon — the arm's tilting and
+    rotating never does that (Section II-B), a wrong LED lock does.
     """
 
     ransac_px: float = 3.0
     min_points: int = 4
     max_iters: int = 2000
     confidence: float = 0.995
+    max_area_ratio: float = 2.0
 
     def __post_init__(self):
+        if self.max_area_ratio <= 1:
+            raise ValueError(f"max_area_ratio must be > 1, got {self.max_area_ratio}")
         if self.ransac_px <= 0:
             raise ValueError(f"ransac_px must be positive pixels, got {self.ransac_px}")
         if self.min_points < 4:
@@ -159,8 +167,23 @@ def homographies(src_pts, dst_pts, params: HomographyParams = HomographyParams()
         H, _ = cv2.findHomography(src[ok], dst[k, ok], cv2.RANSAC, params.ransac_px,
                                   maxIters=params.max_iters, confidence=params.confidence)
         if H is not None and np.all(np.isfinite(H)) and abs(H[2, 2]) > 1e-12:
-            out[k] = H / H[2, 2]
+            H = H / H[2, 2]
+            if _plausible(H, src[ok], params.max_area_ratio):
+                out[k] = H
     return out[0] if single else out
+
+
+def _plausible(H: np.ndarray, pts: np.ndarray, max_area_ratio: float) -> bool:
+    """Positive depth at every point and the centroid; local area ratio (Jacobian determinant) bounded."""
+    c = pts.mean(axis=0)
+    w = np.concatenate([pts, c[None]]) @ H[2, :2] + H[2, 2]
+    if np.any(w <= 0):
+        return False
+    wc = w[-1]
+    u = H[:2, :2] @ c + H[:2, 2]
+    J = (H[:2, :2] * wc - np.outer(u, H[2, :2])) / wc ** 2  # d(u/w)/dp at the centroid
+    det = float(np.linalg.det(J))
+    return 1.0 / max_area_ratio <= det <= max_area_ratio
 
 
 def apply_homography(H, pts) -> np.ndarray:

@@ -224,13 +224,18 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             n_ok = np.sum(np.all(np.isfinite(led8), axis=-1), axis=-1)
             cand = np.flatnonzero(n_ok >= params.multi.homography.min_points)
             G = gt_grasps.shape[1]
+            quad = np.full((len(t_cyc), G, 4, 2), np.nan)
             if cand.size:
                 first = int(cand[0])
                 quad = multi_grasps(led8, gt_grasps[gi[first]], params.multi, seed=multi_seed + si, first_index=first)
-                raw = multi_grasps(led8_raw, gt_grasps[gi[first]], dataclasses.replace(
-                    params.multi, smooth_leds=None, smooth_grasps=None), seed=0, first_index=first)
-            else:
-                quad = raw = np.full((len(t_cyc), G, 4, 2), np.nan)
+            # the same without any smoothing, for the diagnostics (its own first frame)
+            raw = np.full_like(quad, np.nan)
+            n_raw = np.sum(np.all(np.isfinite(led8_raw), axis=-1), axis=-1)
+            cand_raw = np.flatnonzero(n_raw >= params.multi.homography.min_points)
+            if cand_raw.size:
+                f0 = int(cand_raw[0])
+                raw = multi_grasps(led8_raw, gt_grasps[gi[f0]], dataclasses.replace(
+                    params.multi, smooth_leds=None, smooth_grasps=None), seed=0, first_index=f0)
             multi = {"tracked": parallelogram_to_rectangle(quad), "gt": parallelogram_to_rectangle(gt_grasps[gi])}
             # diagnostics per cycle
             diag["t_us"].append(t_cyc)

@@ -211,3 +211,15 @@ def test_smoothing_leaves_long_gaps_empty():
     dist = np.minimum(np.arange(100, 200) - 99, 200 - np.arange(100, 200))
     np.testing.assert_array_equal(np.isnan(s[100:200, 0, 0]), far & (dist > 25))
     assert np.isfinite(smooth_tracks(z, SmoothParams(max_gap_cycles=None), seed=0)).all()
+
+
+def test_implausible_homography_rejected():
+    rng = np.random.default_rng(10)
+    src = _two_layouts(rng)
+    mirror = src * np.array([-1.0, 1.0]) + np.array([240.0, 0.0])  # a mirror image: no camera motion does that
+    assert np.isnan(homographies(src, mirror)).all()
+    shrink = (src - src.mean(0)) * 0.5 + src.mean(0)  # area / 4
+    assert np.isnan(homographies(src, shrink)).all()
+    assert np.isfinite(homographies(src, shrink, HomographyParams(max_area_ratio=5.0))).all()
+    with pytest.raises(ValueError, match="max_area_ratio"):
+        HomographyParams(max_area_ratio=1.0)
