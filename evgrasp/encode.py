@@ -4,8 +4,11 @@ Every function takes any structured event array with integer fields ``t``
 (microseconds), ``x``, ``y`` and ``p`` (:data:`evgrasp.events.EVENT_DTYPE`, a
 tonic or DSEC array, ...) and encodes the half-open window
 ``[t0_us, t1_us)`` into a ``uint8`` image of shape ``(height, width)``; events
-outside the window are ignored, the input is never modified, and polarity is
-ignored (the paper counts ON and OFF alike).  Sorted input is sliced with
+outside the window are ignored (except that the LIF neurons integrate
+``LIFParams.history_us`` of events before ``t0_us``, without counting their
+firings: the paper's membrane potential carries over between windows), the
+input is never modified, and polarity is ignored (the paper counts ON and OFF
+alike).  Sorted input is sliced with
 ``searchsorted``; unsorted input is accepted (its in-window events are sorted
 by time, stably, into a copy).
 
@@ -15,7 +18,7 @@ by time, stably, into a copy).
   pixel and ``T = t1 − t0``; 0 where the pixel has no event (an event exactly
   at ``t0`` also maps to 0).
 - LIF: one leaky integrate-and-fire neuron per pixel (see :class:`LIFParams`);
-  the firing count ``n`` is mapped with eq. (2).
+  the firing count ``n`` in the window is mapped with eq. (2).
 - merged: ``[R, G, B] = [Frequency, SAE, LIF]`` (Section V-A), ``(H, W, 3)``.
 
 Rounding: every value is rounded half up, ``floor(v + 0.5)`` (SAE in exact
@@ -64,28 +67,39 @@ class LIFParams:
     potential ``v``; between events ``v`` decays exponentially with time
     constant ``tau_us`` (``v ← v·exp(−Δt/tau_us)``: a fixed decay rate
     ``1/tau_us``); when ``v`` exceeds ``threshold`` (strictly) the pixel fires
-    once and ``v`` resets to 0.  Every window starts from ``v = 0`` and a zero
-    firing count, so a frame depends only on its own window's events.
+    once and ``v`` resets to 0.  The frame counts the firings in its window.
 
-    Defaults (``step=1, threshold=1.5, tau_us=10000``): a pixel fires when two
-    events arrive within ``tau_us·ln 2 ≈ 6.9 ms`` of each other.  An edge
-    crossing a pixel does that (a burst of events, at image speeds from about
-    50 px/s up), isolated sensor noise does not (at 0.5 Hz per pixel, two noise
-    events at one pixel within 7 ms are rare).  A 20 ms window of a moving edge
-    thus keeps the edge, drops the noise, and counts about one firing per two
-    events (eq. (2): 118-231 for 1-3 firings), saturating later than the
-    Frequency channel (see ``docs/encodings.md``).
+    The paper resets only the firing counter after each interval, so the
+    potential carries over from one window to the next: here the neuron starts
+    from ``v = 0`` at ``t0 − history_us`` and integrates the events of
+    ``[t0 − history_us, t1)``, counting firings only from ``t0``.  A frame is
+    thus a pure function of those events, the same in the single-window and
+    batch forms; ``history_us = 0`` makes it depend on its own window alone.
+
+    Defaults (``step=1, threshold=1.5, tau_us=20000, history_us=20000``): a
+    pixel fires when two events arrive within ``tau_us·ln 2 ≈ 14 ms`` of each
+    other, which an edge crossing a pixel does and isolated sensor noise does
+    not (a lone event never fires: ``step < threshold``); about one firing per
+    two events of a burst, so the channel saturates later than Frequency.  One
+    window of history (``e^(−1)`` of a step remains after it) lets an edge
+    pixel with a single event in the window fire on the strength of the
+    previous one, which matters at the rig's slow image speeds (tens of px/s);
+    see ``docs/encodings.md`` for the measurements behind these values.
     """
 
     step: float = 1.0
     threshold: float = 1.5
-    tau_us: float = 10000.0
+    tau_us: float = 20000.0
+    history_us: int = 20000
 
     def __post_init__(self):
         for name in ("step", "threshold", "tau_us"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LIFParams.{name} must be a finite positive number, got {v!r}")
+        h = self.history_us
+        if not (isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 0):
+            raise ValueError(f"LIFParams.history_us must be a non-negative integer (µs; 0: no history), got {h!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,59 +157,72 @@ def _searchsorted_left(t, values):
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def _encode_kernel(t, x, y, i0s, i1s, t0s, dur_us, lut, step, threshold, inv_tau, c_f, c_s, c_l, out):
-    """Encode windows k = 0..N-1 (events i0s[k]:i1s[k], start t0s[k], length dur_us) into out (N, H, W, C).
+@numba.njit(cache=True, nogil=True, inline="always")
+def _lif_update(v, dt_us, step, inv_tau):
+    """Membrane potential after a decay over dt_us and one event's step."""
+    if v > 0.0:
+        v *= math.exp(-dt_us * inv_tau)
+    return v + step
 
-    t must be sorted.  out must be zero-filled: only pixels with events in a window are written.
-    c_f, c_s, c_l: output channel of Frequency, SAE, LIF, or -1 to skip it.
-    Returns the number of events outside the H x W sensor (skipped).
+
+@numba.njit(cache=True, nogil=True)
+def _encode_kernel(t, x, y, ihs, i0s, i1s, t0s, dur_us, lut, step, threshold, inv_tau, c_f, c_s, c_l, out):
+    """Encode windows k = 0..N-1 into out (N, H, W, C).
+
+    Window k: events i0s[k]:i1s[k], start t0s[k], length dur_us; LIF also integrates the history
+    events ihs[k]:i0s[k] (without counting their firings).  t must be sorted.  out must be
+    zero-filled: only pixels with events are written.  c_f, c_s, c_l: output channel of
+    Frequency, SAE, LIF, or -1 to skip it.  Returns the number of events outside the H x W
+    sensor (skipped).
     """
     n_win, height, width = out.shape[0], out.shape[1], out.shape[2]
     n_pix = height * width
     # Per-pixel state, one row per pixel for locality: [stamp, count, latest t, firings];
-    # reset lazily: stamp == k + 1 once the pixel has had an event in window k.
+    # reset lazily: stamp == k + 1 once the pixel has had an event for window k.
     st = np.zeros((n_pix, 4), np.int64)
-    v = np.zeros(n_pix, np.float64)  # LIF membrane potential (its last update is the latest t: t is sorted)
+    v = np.zeros(n_pix, np.float64)  # LIF potential; its last update is the latest t (t is sorted)
     touched = np.empty(n_pix, np.int64)
     two_t = 2 * dur_us
-    first_fires = 1 if step > threshold else 0
-    first_v = 0.0 if step > threshold else step
     bad = 0
     for k in range(n_win):
         t0 = t0s[k]
         n_touched = 0
-        for i in range(i0s[k], i1s[k]):
+        i_start = ihs[k] if c_l >= 0 else i0s[k]
+        for i in range(i_start, i1s[k]):
             xi = np.int64(x[i])
             yi = np.int64(y[i])
             if xi < 0 or xi >= width or yi < 0 or yi >= height:
-                bad += 1
+                if i >= i0s[k]:
+                    bad += 1
                 continue
             ti = np.int64(t[i])
             q = yi * width + xi
+            counted = i >= i0s[k]
             if st[q, 0] != k + 1:
-                # first event of the window at this pixel; LIF starts from v = 0
+                # first event at this pixel for window k: LIF starts from v = 0
                 st[q, 0] = k + 1
-                st[q, 1] = 1
-                st[q, 2] = ti
-                st[q, 3] = first_fires
-                v[q] = first_v
+                st[q, 1] = 0
+                st[q, 3] = 0
+                vv = step
                 touched[n_touched] = q
                 n_touched += 1
-                continue
-            st[q, 1] += 1
+            elif c_l >= 0:
+                vv = _lif_update(v[q], ti - st[q, 2], step, inv_tau)
+            else:
+                vv = 0.0
             if c_l >= 0:
-                vv = v[q]
-                if vv > 0.0:
-                    vv *= math.exp((st[q, 2] - ti) * inv_tau)
-                vv += step
                 if vv > threshold:
-                    st[q, 3] += 1
                     vv = 0.0
+                    if counted:
+                        st[q, 3] += 1
                 v[q] = vv
             st[q, 2] = ti
+            if counted:
+                st[q, 1] += 1
         for j in range(n_touched):
             q = touched[j]
+            if st[q, 1] == 0:
+                continue  # history events only: the pixel is blank in this window
             r = q // width
             c = q - r * width
             if c_f >= 0:
@@ -255,12 +282,17 @@ def _channels(encoding: str) -> tuple[int, int, int, int]:
     return c[0], c[1], c[2], 1
 
 
-def _run(t, x, y, i0s, i1s, t0s, window_us, width, height, encoding, lif_params):
+def _run(t, x, y, t0s, window_us, width, height, encoding, lif_params):
+    """Encode the windows [t0s[k], t0s[k] + window_us) of sorted fields t, x, y."""
     if not isinstance(lif_params, LIFParams):
         raise ValueError(f"lif_params must be an evgrasp.encode.LIFParams, got {type(lif_params).__name__}")
     c_f, c_s, c_l, n_ch = _channels(encoding)
+    t0s = np.ascontiguousarray(t0s, dtype=np.int64)
+    i0s = _searchsorted_left(t, t0s)
+    i1s = _searchsorted_left(t, t0s + int(window_us))
+    ihs = _searchsorted_left(t, t0s - int(lif_params.history_us)) if lif_params.history_us else i0s
     out = np.zeros((len(t0s), height, width, n_ch), dtype=np.uint8)
-    bad = _encode_kernel(t, x, y, i0s, i1s, t0s, np.int64(window_us), FREQUENCY_LUT,
+    bad = _encode_kernel(t, x, y, ihs, i0s, i1s, t0s, np.int64(window_us), FREQUENCY_LUT,
                          float(lif_params.step), float(lif_params.threshold), 1.0 / float(lif_params.tau_us),
                          c_f, c_s, c_l, out)
     if bad:
@@ -275,9 +307,7 @@ def _window(events, t0_us, t1_us, width, height, encoding, lif_params):
         raise ValueError(f"the window [t0_us, t1_us) must be integer microseconds with t1_us > t0_us, "
                          f"got [{t0_us}, {t1_us})")
     t, x, y = _sorted_fields(events)
-    i0, i1 = _searchsorted_left(t, np.array([t0, t1], np.int64))
-    return _run(t, x, y, np.array([i0], np.int64), np.array([i1], np.int64), np.array([t0], np.int64),
-                t1 - t0, width, height, encoding, lif_params)[0]
+    return _run(t, x, y, np.array([t0], np.int64), t1 - t0, width, height, encoding, lif_params)[0]
 
 
 # ----------------------------------------------------------------------------- public API
@@ -293,7 +323,10 @@ def sae(events, t0_us: int, t1_us: int, width: int, height: int) -> np.ndarray:
 
 
 def lif(events, t0_us: int, t1_us: int, width: int, height: int, params: LIFParams = LIFParams()) -> np.ndarray:
-    """LIF encoding: per-pixel firing count in [t0_us, t1_us) mapped by eq. (2) -> (height, width) uint8."""
+    """LIF encoding: per-pixel firing count in [t0_us, t1_us) mapped by eq. (2) -> (height, width) uint8.
+
+    The neurons integrate from t0_us - params.history_us (see :class:`LIFParams`).
+    """
     return _window(events, t0_us, t1_us, width, height, "lif", params)
 
 
@@ -331,9 +364,7 @@ def encode_windows(events, t_starts_us, window_us: int, width: int, height: int,
         raise ValueError(f"t_starts_us must be a 1-D array of integer microseconds, got {starts.dtype} {starts.shape}")
     starts = starts.astype(np.int64)
     t, x, y = _sorted_fields(events)
-    i0s = _searchsorted_left(t, starts)
-    i1s = _searchsorted_left(t, starts + int(window_us))
-    return _run(t, x, y, i0s, i1s, starts, int(window_us), width, height, encoding, lif_params)
+    return _run(t, x, y, starts, int(window_us), width, height, encoding, lif_params)
 
 
 def merged_windows(events, t_starts_us, window_us: int, width: int, height: int,

@@ -57,7 +57,7 @@ def test_sae_hand_example():
 
 
 def test_lif_hand_example():
-    p = E.LIFParams(step=1.0, threshold=1.5, tau_us=1000.0)
+    p = E.LIFParams(step=1.0, threshold=1.5, tau_us=1000.0, history_us=0)
     rows = [(0, 0, 0), (100, 0, 0), (200, 0, 0),           # 1 + e^-0.1 = 1.905 fires, then v = 1: n = 1
             (-50, 1, 0), (0, 1, 0), (2000, 1, 0),          # -50 outside; 1 + e^-2 = 1.135: n = 0
             (0, 2, 0), (10, 2, 0), (20, 2, 0), (30, 2, 0),  # fires at 10 and 30: n = 2
@@ -70,6 +70,23 @@ def test_lif_hand_example():
     np.testing.assert_array_equal(img, expected)
 
 
+def test_lif_history_hand_example():
+    # window [1000, 3000); the neurons integrate from 1000 - 500 = 500, firings counted from 1000
+    p = E.LIFParams(step=1.0, threshold=1.5, tau_us=1000.0, history_us=500)
+    rows = [(400, 0, 0), (1000, 0, 0),               # 400 before the history: v = 1 at 1000, n = 0
+            (600, 1, 0), (1000, 1, 0),               # 1 + e^-0.4 = 1.670 fires at 1000: n = 1
+            (600, 2, 0), (700, 2, 0), (1100, 2, 0),  # fires at 700 (not counted), v = 1 at 1100: n = 0
+            (900, 3, 0),                             # history only: blank pixel
+            (500, 0, 1), (1100, 0, 1)]               # 500 = t0 - history is inside: 1 + e^-0.6 = 1.549 fires
+    e = ev(rows)
+    np.testing.assert_array_equal(E.lif(e, 1000, 3000, W, H, p), [[0, 118, 0, 0], [118, 0, 0, 0], [0, 0, 0, 0]])
+    m = E.merged(e, 1000, 3000, W, H, lif_params=p)
+    np.testing.assert_array_equal(m[..., 0], [[118, 118, 118, 0], [118, 0, 0, 0], [0, 0, 0, 0]])  # window only
+    np.testing.assert_array_equal(m[0, 3], [0, 0, 0])
+    # without history every pixel has one event in the window: no firing
+    assert not E.lif(e, 1000, 3000, W, H, E.LIFParams(step=1.0, threshold=1.5, tau_us=1000.0, history_us=0)).any()
+
+
 def test_lif_fires_only_when_strictly_above_threshold():
     p = E.LIFParams(step=0.75, threshold=1.5, tau_us=1000.0)
     rows = [(10, 0, 0), (10, 0, 0),                # v = 1.5, not above: no firing
@@ -79,10 +96,10 @@ def test_lif_fires_only_when_strictly_above_threshold():
 
 
 def test_lif_defaults_drop_isolated_noise_and_keep_bursts():
-    # Default: two events within tau ln 2 ~ 6.9 ms fire; one isolated event never does.
+    # Default (tau 20 ms): two events within tau ln 2 ~ 13.9 ms fire; one isolated event never does.
     rows = [(5000, 0, 0),                                  # isolated (noise)
-            (2000, 1, 0), (10000, 1, 0),                   # 8 ms apart: 1 + e^-0.8 = 1.449, no firing
-            (3000, 2, 0), (4000, 2, 0), (5000, 2, 0)]      # burst: fires once (1 + e^-0.1 = 1.905)
+            (1000, 1, 0), (19000, 1, 0),                   # 18 ms apart: 1 + e^-0.9 = 1.407, no firing
+            (3000, 2, 0), (4000, 2, 0), (5000, 2, 0)]      # burst: fires once (1 + e^-0.05 = 1.951), then v = 1
     e = ev(rows)
     np.testing.assert_array_equal(E.lif(e, 0, 20000, 3, 1), [[0, 0, 118]])
     np.testing.assert_array_equal(E.frequency(e, 0, 20000, 3, 1), [[118, 194, 231]])
@@ -170,34 +187,40 @@ def test_input_unchanged_and_unsorted_input_same_result(fn):
 
 
 def reference(events, t0, t1, width, height, p):
-    """Plain-Python reference of the three encodings (independent of the numba kernels)."""
+    """Plain-Python reference of the three encodings (independent of the numba kernels).
+
+    LIF integrates from t0 - p.history_us and counts firings from t0.
+    """
     f = np.zeros((height, width), np.uint8)
     s = np.zeros((height, width), np.uint8)
     li = np.zeros((height, width), np.uint8)
     sig = lambda n: math.floor(255 * 2 * (1 / (1 + math.exp(-n)) - 0.5) + 0.5)
     by_pixel = {}
     for e in sorted(events.tolist(), key=lambda r: r[0]):
-        if t0 <= e[0] < t1:
+        if t0 - p.history_us <= e[0] < t1:
             by_pixel.setdefault((e[2], e[1]), []).append(e[0])
-    for (yy, xx), ts in by_pixel.items():
+    for (yy, xx), ts_all in by_pixel.items():
+        ts = [t for t in ts_all if t >= t0]
+        if not ts:
+            continue
         f[yy, xx] = sig(len(ts))
         s[yy, xx] = math.floor(255 * (max(ts) - t0) / (t1 - t0) + 0.5)
         v, tl, n = 0.0, None, 0
-        for t in ts:
+        for t in ts_all:
             v = (v * math.exp(-(t - tl) / p.tau_us) if tl is not None else 0.0) + p.step
             tl = t
             if v > p.threshold:
-                n, v = n + 1, 0.0
+                n, v = n + (t >= t0), 0.0
         li[yy, xx] = sig(n)
     return f, s, li
 
 
 def test_random_streams_match_reference():
     rng = np.random.default_rng(2)
-    p = E.LIFParams(step=1.0, threshold=1.5, tau_us=3000.0)
-    for _ in range(3):
+    for history_us in (0, 5000, 20000):
+        p = E.LIFParams(step=1.0, threshold=1.5, tau_us=3000.0, history_us=history_us)
         e = random_stream(rng, 400, 6, 5, 60000)
-        t0 = int(rng.integers(0, 20000))
+        t0 = int(rng.integers(5000, 20000))
         t1 = t0 + int(rng.integers(1000, 40000))
         f, s, li = reference(e, t0, t1, 6, 5, p)
         np.testing.assert_array_equal(E.frequency(e, t0, t1, 6, 5), f)

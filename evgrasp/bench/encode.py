@@ -1,5 +1,8 @@
 """Throughput of the event-to-frame encodings: ``python -m evgrasp.bench.encode [--events N] [--rate-mev-s R]``.
 
+``--lif-quality`` instead measures what the LIF channel keeps of moving edges and of sensor noise, on
+events from the DVS emulator (a textured scene translating at several image speeds).
+
 A synthetic DAVIS240 stream (a vertical edge sweeping the sensor plus uniform
 noise, sorted by time) is encoded into 20 ms windows with
 :func:`evgrasp.encode.encode_windows` (the dataset builder's path) and with the
@@ -61,15 +64,59 @@ def bench(n_events: int = 4_000_000, rate_mev_s: float = 2.0, repeats: int = 3) 
         wall, cpu = _best(lambda: E.encode_windows(ev, starts, params.window_us, w, h, name, params.lif), repeats)
         out[f"batch_{name}_mev_s"] = n_used / wall / 1e6
         out[f"batch_{name}_cpu_mev_s"] = n_used / cpu / 1e6
-    # single-window API on one 20 ms slice (includes the per-call sortedness check and allocation)
+    # single-window API on one 20 ms window (includes the per-call sortedness check and allocation);
+    # the slice starts history_us early so LIF integrates its history; rates count the window's events
     s0 = int(starts[len(starts) // 2])
-    sl = ev[np.searchsorted(ev["t"], s0):np.searchsorted(ev["t"], s0 + params.window_us)]
+    i_win, i_end = np.searchsorted(ev["t"], [s0, s0 + params.window_us])
+    sl = ev[np.searchsorted(ev["t"], s0 - params.lif.history_us):i_end]
+    n_win = int(i_end - i_win)
     fns = {"frequency": E.frequency, "sae": E.sae, "lif": E.lif, "merged": E.merged}
     for name, fn in fns.items():
         wall, cpu = _best(lambda: fn(sl, s0, s0 + params.window_us, w, h), repeats * 5)
-        out[f"single_{name}_mev_s"] = len(sl) / wall / 1e6
-        out[f"single_{name}_cpu_mev_s"] = len(sl) / max(cpu, 1e-9) / 1e6
+        out[f"single_{name}_mev_s"] = n_win / wall / 1e6
+        out[f"single_{name}_cpu_mev_s"] = n_win / max(cpu, 1e-9) / 1e6
     return out
+
+
+def _scene(dx_px: float, width: int, height: int) -> np.ndarray:
+    """Linear intensity: a bright disc and a dark bar on a grey table, shifted by dx_px along +x, 1 px blur."""
+    from scipy.ndimage import gaussian_filter
+
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
+    img = np.full((height, width), 0.3)
+    img[(xx - 60 - dx_px) ** 2 + (yy - 90) ** 2 < 30 ** 2] = 0.9
+    img[(np.abs(yy - 50) < 8) & (xx > 20 + dx_px) & (xx < 140 + dx_px)] = 0.05
+    return gaussian_filter(img, 1.0)
+
+
+def lif_quality(speeds_px_s=(20, 50, 150, 500), settings=None, seed: int = 0) -> list[dict]:
+    """Fraction of edge pixels (with events in the window) where LIF fires, and noise pixels where it fires.
+
+    Events: DVSEmulator (default DAVIS-like parameters) fed at 1 kHz for 200 ms; window [160, 180) ms.
+    Edge pixels: within 2 px of where the scene changes during the window; the others are noise.
+    """
+    from scipy.ndimage import binary_dilation
+
+    from evgrasp.emulator import DVSEmulator
+
+    w, h = 240, 180
+    settings = settings or {"tau 20 ms, history 20 ms (default)": E.LIFParams(),
+                            "tau 20 ms, no history": E.LIFParams(history_us=0),
+                            "tau 10 ms, no history": E.LIFParams(tau_us=10000.0, history_us=0)}
+    t0, t1 = 160_000, 180_000
+    rows = []
+    for speed in speeds_px_s:
+        emu = DVSEmulator(w, h, seed=seed)
+        ev = np.concatenate([emu.feed(t, _scene(speed * t / 1e6, w, h)) for t in range(0, 200_001, 1000)])
+        change = np.abs(_scene(speed * t0 / 1e6, w, h) - _scene(speed * t1 / 1e6, w, h)) > 0.01
+        edge = binary_dilation(change, iterations=2)
+        active = E.frequency(ev, t0, t1, w, h) > 0
+        row = {"speed_px_s": speed, "edge_px": int((active & edge).sum()), "noise_px": int((active & ~edge).sum())}
+        for name, p in settings.items():
+            fired = E.lif(ev, t0, t1, w, h, p) > 0
+            row[name] = (float(fired[active & edge].mean()), int(fired[active & ~edge].sum()))
+        rows.append(row)
+    return rows
 
 
 def main(argv=None):
@@ -77,8 +124,16 @@ def main(argv=None):
     ap.add_argument("--events", type=int, default=4_000_000, help="events in the synthetic stream")
     ap.add_argument("--rate-mev-s", type=float, default=2.0, help="event rate, million events per second")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--lif-quality", action="store_true", help="LIF on emulated moving edges instead of throughput")
     args = ap.parse_args(argv)
     numba.set_num_threads(1)
+    if args.lif_quality:
+        print("LIF on emulated edges, 20 ms window: fraction of edge pixels that fire / noise pixels that fire")
+        for row in lif_quality():
+            print(f"  {row['speed_px_s']:4d} px/s: {row['edge_px']} edge px, {row['noise_px']} noise px")
+            for k, (kept, noise) in ((k, v) for k, v in row.items() if isinstance(v, tuple)):
+                print(f"      {k:36s} edge {kept:.2f}   noise {noise}")
+        return
     r = bench(args.events, args.rate_mev_s, args.repeats)
     print(f"{r['events']} events in {r['windows']} windows of 20 ms ({r['events_per_window']:.0f} events/window), "
           f"240x180, one thread")
