@@ -1,6 +1,7 @@
 """Quantitative comparison of the SMP filter and the general particle filter against the twin's ground truth.
 
     python -m evgrasp.tracking.evaluate EPISODES_DIR [--out DIR] [--trials 40] [--noise-hz 0,20,100]
+    python -m evgrasp.tracking.evaluate --synthetic 40 [--out DIR]     # rendering-free trials (synth.py)
 
 A trial is one LED step (``led_good`` / ``led_bad``) of one episode: 20 objects x 2 layouts = 40 by
 default, as in Section III-D.  Both filters run on the same events with the same seed.
@@ -93,7 +94,9 @@ def _stats(err, within_px):
                 "missing_share": np.nan}
     fin = np.isfinite(err)
     return {"n": int(err.size), "rmse_px": float(np.sqrt(np.mean(err[fin] ** 2))) if fin.any() else np.nan,
-            "median_px": float(np.median(err)), "p95_px": float(np.percentile(err, 95)),
+            # 'nearest' never interpolates between inf (no estimate) and a finite error
+            "median_px": float(np.percentile(err, 50, method="nearest")),
+            "p95_px": float(np.percentile(err, 95, method="nearest")),
             "within_share": float(np.mean(err <= within_px)), "missing_share": float(1 - fin.mean())}
 
 
@@ -363,70 +366,104 @@ def _clean(o):
     return o
 
 
+def _episode_trials(files, max_trials, pick_sigma_ms, rng, period_error_us=0.0):
+    """Yield one trial source per LED step of each episode file (via evgrasp.io)."""
+    from evgrasp.io import EpisodeFile
+
+    n = 0
+    for path in files:
+        with EpisodeFile(path) as ep:
+            periods = ep.scene("led_period_us")
+            gt = (ep.gt("t_us"), ep.gt("led_px"), ep.gt("led_visible"))
+            for step in ep.steps:
+                if step.leds is None or n >= max_trials:
+                    continue
+                n += 1
+                yield {"trial": f"{path.stem}:{step.name}", "tag": f"{path.stem}_{step.name}", "episode": str(path),
+                       "step": step.name, "leds": step.leds, "lighting": step.lighting,
+                       "events": ep.events(step.t_start_us, step.t_end_us), "periods_us": periods,
+                       "t0_us": step.t_start_us, "t1_us": step.t_end_us, "gt": gt, "width": ep.width,
+                       "height": ep.height, "sync": sync_figures(ep, step, pick_sigma_ms, rng, period_error_us)}
+
+
+def _synthetic_trials(n, seed):
+    """Yield ``n`` rendering-free trials (evgrasp.tracking.synth.synthetic_trial)."""
+    from evgrasp.tracking.synth import synthetic_trial
+
+    for i in range(n):
+        tr = synthetic_trial(np.random.default_rng([seed, i]))
+        yield {"trial": f"synthetic:{i}", "tag": f"synthetic_{i}", "episode": None, "step": None, "leds": None,
+               "lighting": "synthetic", "events": tr["events"], "periods_us": tr["periods_us"], "t0_us": 0,
+               "t1_us": int(tr["gt_t_us"][-1]) + 1000, "gt": (tr["gt_t_us"], tr["gt_px"], tr["gt_visible"]),
+               "width": 240, "height": 180, "sync": None, "info": tr["info"]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m evgrasp.tracking.evaluate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("episodes", help="folder of episode files (*.h5, searched recursively)")
+    ap.add_argument("episodes", nargs="?", default=None, help="folder of episode files (*.h5, searched recursively)")
     ap.add_argument("--out", default="runs/tracking_eval", help="output folder")
     ap.add_argument("--trials", type=int, default=40, help="at most this many LED steps (2 per episode)")
+    ap.add_argument("--synthetic", type=int, default=0, metavar="N",
+                    help="instead of episodes, N rendering-free trials (synth.synthetic_trial)")
     ap.add_argument("--noise-hz", default="0", help="comma-separated added background noise rates per pixel (Hz)")
     ap.add_argument("--seed", type=int, default=0, help="filter seed (and noise/boundary-pick seed)")
     ap.add_argument("--plots", type=int, default=2, help="trials that get trail and overlay plots")
     ap.add_argument("--pick-sigma-ms", type=float, default=20.0, help="by-eye step-boundary error σ (ms)")
+    ap.add_argument("--period-error-us", type=float, default=0.0,
+                    help="error of the motion period used by eq. (1) against the arm's true one (µs)")
     args = ap.parse_args(argv)
-    from evgrasp.io import EpisodeFile
-
-    files = sorted(p for p in Path(args.episodes).rglob("*.h5"))
-    if not files:
-        print(f"error: no *.h5 episode files under {args.episodes}")
-        return 2
+    rng = np.random.default_rng(args.seed)
+    if args.synthetic > 0:
+        files, sources, what = [], _synthetic_trials(args.synthetic, args.seed), f"{args.synthetic} synthetic trials"
+    else:
+        if args.episodes is None:
+            ap.error("give an EPISODES folder or --synthetic N")
+        files = sorted(p for p in Path(args.episodes).rglob("*.h5"))
+        if not files:
+            print(f"error: no *.h5 episode files under {args.episodes}")
+            return 2
+        sources, what = _episode_trials(files, args.trials, args.pick_sigma_ms, rng, args.period_error_us), \
+            f"{len(files)} episode files"
     noise_levels = [float(v) for v in args.noise_hz.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     trials, plotted = [], 0
-    rng = np.random.default_rng(args.seed)
-    for path in files:
-        with EpisodeFile(path) as ep:
-            periods = ep.scene("led_period_us")
-            gt_t, gt_px, gt_vis = ep.gt("t_us"), ep.gt("led_px"), ep.gt("led_visible")
-            for step in ep.steps:
-                if step.leds is None or len(trials) >= args.trials * len(noise_levels):
-                    continue
-                base = ep.events(step.t_start_us, step.t_end_us)
-                sync_f = sync_figures(ep, step, args.pick_sigma_ms, rng)
-                for noise in noise_levels:
-                    ev = base if noise == 0 else add_background_noise(base, noise, step.t_start_us, step.t_end_us,
-                                                                      ep.width, ep.height, rng)
-                    metrics, results = evaluate_trial(ev, periods, step.t_start_us, step.t_end_us, gt_t, gt_px,
-                                                      gt_vis, ep.width, ep.height, seed=args.seed)
-                    name = f"{path.stem}:{step.name}"
-                    trials.append({"trial": name, "episode": str(path), "step": step.name, "leds": step.leds,
-                                   "lighting": step.lighting, "noise_hz": noise, "events": int(len(ev)),
-                                   "methods": metrics, "sync": sync_f})
-                    print(f"{name} noise {noise:g} Hz: " + ", ".join(
-                        f"{m}: failed={v['failed']} never={v['never_tracked']} median={v['error']['median_px']:.2f}px "
-                        f"lag={v['lag_ms']}ms {v['cycles_per_s']:.0f} cyc/s" for m, v in metrics.items()), flush=True)
-                    if noise == noise_levels[0] and plotted < args.plots:
-                        tag = f"{path.stem}_{step.name}"
-                        t_us = results["smp"].t_us
-                        plot_trails(out / f"trails_{tag}.png", t_us, results, gt_t, gt_px, gt_vis,
-                                    title=f"{tag}: x and y trails (solid SMP, dotted PF; grey ground truth)")
-                        plot_overlays(out / f"overlay_{tag}.png", ev, results, t_us, gt_t, gt_px, gt_vis, ep.width,
-                                      ep.height, title=f"{tag}: yellow SMP, red PF, green ground truth")
-                        plotted += 1
+    for src in sources:
+        gt_t, gt_px, gt_vis = src["gt"]
+        for noise in noise_levels:
+            ev = src["events"]
+            if noise > 0:
+                ev = add_background_noise(ev, noise, src["t0_us"], src["t1_us"], src["width"], src["height"], rng)
+            metrics, results = evaluate_trial(ev, src["periods_us"], src["t0_us"], src["t1_us"], gt_t, gt_px, gt_vis,
+                                              src["width"], src["height"], seed=args.seed)
+            rec = {k: src.get(k) for k in ("trial", "episode", "step", "leds", "lighting", "sync", "info")}
+            rec.update(noise_hz=noise, events=int(len(ev)), methods=metrics)
+            trials.append(rec)
+            print(f"{src['trial']} noise {noise:g} Hz: " + ", ".join(
+                f"{m}: failed={v['failed']} never={v['never_tracked']} median={v['error']['median_px']:.2f}px "
+                f"lag={v['lag_ms']}ms {v['cycles_per_s']:.0f} cyc/s" for m, v in metrics.items()), flush=True)
+            if noise == noise_levels[0] and plotted < args.plots:
+                t_us = results["smp"].t_us
+                plot_trails(out / f"trails_{src['tag']}.png", t_us, results, gt_t, gt_px, gt_vis,
+                            title=f"{src['tag']}: x and y trails (solid SMP, dotted PF; grey ground truth)")
+                plot_overlays(out / f"overlay_{src['tag']}.png", ev, results, t_us, gt_t, gt_px, gt_vis,
+                              src["width"], src["height"], title=f"{src['tag']}: yellow SMP, red PF, green ground truth")
+                plotted += 1
     report = {"params": {"tracker": dataclasses.asdict(TrackerParams()), "eval": dataclasses.asdict(EvalParams()),
-                         "pick_sigma_ms": args.pick_sigma_ms, "seed": args.seed},
+                         "pick_sigma_ms": args.pick_sigma_ms, "seed": args.seed, "source": what},
               "paper": PAPER, "groups": {}, "trials": trials}
-    md = [f"# Tracking comparison ({len(trials)} trial runs from {len(files)} episode files)", ""]
+    n_trials = len(trials) // len(noise_levels)
+    md = [f"# Tracking comparison: {n_trials} trials from {what}", ""]
     for noise in noise_levels:
         for light in sorted({t["lighting"] for t in trials}) + ["all"]:
             sel = [t for t in trials if t["noise_hz"] == noise and (light == "all" or t["lighting"] == light)]
-            if not sel:
+            if not sel or (light == "all" and len({t["lighting"] for t in trials}) == 1):
                 continue
             s = summarise(sel)
             key = f"noise={noise:g}Hz,lighting={light}"
             report["groups"][key] = s
-            md.append(markdown_table(s, f"{key} ({len(sel)} trials)"))
+            md.append(markdown_table(s, f"added noise {noise:g} Hz/pixel, lighting {light} ({len(sel)} trials)"))
     syncs = [t["sync"] for t in trials if t.get("sync") and t["noise_hz"] == noise_levels[0]]
     if syncs:
         agg = {}
@@ -434,7 +471,8 @@ def main(argv=None) -> int:
             vals = [v[k] for s in syncs for v in s.values()]
             agg[k] = {"median": float(np.median(vals)), "max": float(np.max(np.abs(vals)))}
         report["sync_summary"] = agg
-        md.append(f"**Synchronisation (eq. 1), by-eye boundaries σ = {args.pick_sigma_ms:g} ms**: LED-step "
+        md.append(f"**Synchronisation (eq. 1), by-eye boundaries σ = {args.pick_sigma_ms:g} ms, period error "
+                  f"{args.period_error_us:g} µs**: LED-step "
                   f"annotation vs the object-step frame, median {agg['px_median']['median']:.2f} px "
                   f"(p95 median {agg['px_p95']['median']:.2f} px), time offset median {agg['ms_best']['median']:.0f} ms "
                   f"(max |·| {agg['ms_best']['max']:.0f} ms), aligned windows inside their steps "
