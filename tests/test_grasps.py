@@ -138,10 +138,14 @@ def test_cube_good_grasps_open_exactly_its_side():
     # a 50 mm cube fits the gripper along every line: no too_wide; unstable ones run near the diagonals
     bad = [r for r in g.reason if r != "antipodal"]
     assert len(bad) == 6 and "too_wide" not in bad and {"unstable_axis", "off_object"} <= set(bad)
+    # an unstable line either runs near a diagonal (both faces at a corner outside the cone) or only
+    # grazes the cube (the plate strip overlaps its footprint by less than a plate length)
+    cube = sg.box(-side / 2, -side / 2, side / 2, side / 2)
     for c, r in zip(g.corners, g.reason):
         if r == "unstable_axis":
             t = corners_to_grasp(c[None, :, :2])[0, 4] % 90
-            assert abs(t - 45) < 45 - CONE  # outside the cone of both face normals
+            overlap = sg.Polygon(c[[0, 1, 3, 2], :2]).intersection(cube).area / sg.Polygon(c[[0, 1, 3, 2], :2]).area
+            assert abs(t - 45) < 45 - CONE or overlap < 0.5, (t, overlap)
     _check_against_reference(obj, g)
 
 
@@ -150,7 +154,7 @@ def test_cube_wider_than_gripper_has_no_good_grasp():
     g = grasp_candidates(obj, np.random.default_rng(1))
     assert not g.good.any()
     assert "too_wide" in g.reason
-    assert np.all(g.opening_m[np.array(g.reason) == "too_wide"] >= 0.1 - 1e-9)
+    assert np.all(g.opening_m[np.array(g.reason) == "too_wide"] > P.max_opening_m)
     _check_against_reference(obj, g)
 
 

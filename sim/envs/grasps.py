@@ -239,11 +239,11 @@ def _rect(c_xy, theta, lo, hi, plate):
 
 
 def _off_object(obj, rng, n, params):
-    """n rectangles beside the object: disjoint from its footprint by >= 1 cm."""
+    """n rectangles beside the object: disjoint from its footprint by >= 1 cm and from each other."""
     foot = sg.MultiPoint([tuple(p) for p in obj.mesh.vertices[:, :2]]).convex_hull
     keep_out = foot.buffer(0.01)
     rad = float(np.linalg.norm(obj.mesh.vertices[:, :2], axis=1).max())
-    out = []
+    out, placed = [], []
     for _ in range(50 * n):
         if len(out) == n:
             break
@@ -253,8 +253,10 @@ def _off_object(obj, rng, n, params):
         dist = rad + 0.015 + 0.5 * np.hypot(w, params.plate_length_m) + rng.uniform(0, 0.02)
         cxy = dist * np.array([np.cos(phi), np.sin(phi)])
         r = _rect(cxy, th, -w / 2, w / 2, params.plate_length_m)
-        if sg.Polygon(r[[0, 1, 3, 2], :2]).intersects(keep_out):
+        poly = sg.Polygon(r[[0, 1, 3, 2], :2])
+        if poly.intersects(keep_out) or any(poly.intersects(q) for q in placed):
             continue
+        placed.append(poly)
         out.append((r, w))
     return out
 
@@ -280,7 +282,8 @@ def grasp_candidates(obj: ObjectSpec, rng: np.random.Generator, params: GraspPar
     Good: antipodal sampling -- a surface point with a near-horizontal normal n sets the closing
     line d = -n through it; kept when both first-touch normals are inside the friction cone
     (minus good_margin_deg) and min_opening <= opening <= max_opening.  Bad: random lines
-    (half along the footprint's long axis) classified too_wide / unstable_axis, and
+    (random, near the footprint's long axis, or grazing the silhouette) classified too_wide /
+    unstable_axis, and
     off_object rectangles beside the footprint; taken round-robin over the reasons.
     Lines are tried in batches until enough diverse ones are found or n_samples are used.
     """
@@ -300,18 +303,32 @@ def grasp_candidates(obj: ObjectSpec, rng: np.random.Generator, params: GraspPar
     pts, nrm = pts[ok][:ns], nrm[ok][:ns]
     lines_a = (pts[:, :2], np.arctan2(-nrm[:, 1], -nrm[:, 0]), pts[:, 2])
 
-    # random lines through random surface points: random direction, or near the footprint's long axis
+    # random lines through random surface points: random direction, or near the footprint's long axis;
+    # every third one grazes the silhouette (the strip overlaps the footprint by 1-5 mm): on round
+    # objects only such lines put the contact normals far outside the cone
     pr, _ = trimesh.sample.sample_surface(mesh, ns, seed=rng)
     pr = pr[(pr[:, 2] >= params.min_height_m) & (pr[:, 2] <= top - 1e-3)]
-    evec = np.linalg.eigh(np.cov(mesh.vertices[:, :2].T))[1]
+    m = len(pr)
+    xy = mesh.vertices[:, :2]
+    evec = np.linalg.eigh(np.cov(xy.T))[1]
     long_th = np.arctan2(evec[1, -1], evec[0, -1])
-    th_r = rng.uniform(0, np.pi, len(pr))
-    half = rng.random(len(pr)) < 0.5
-    th_r[half] = long_th + np.radians(rng.uniform(-20, 20, half.sum()))
-    lines_r = (pr[:, :2], th_r, pr[:, 2])
+    kind = rng.integers(0, 3, m)
+    th_r = rng.uniform(0, np.pi, m)
+    th_r[kind == 1] = long_th + np.radians(rng.uniform(-20, 20, int((kind == 1).sum())))
+    c_r = pr[:, :2].copy()
+    graze = np.flatnonzero(kind == 2)
+    side = rng.choice([-1.0, 1.0], len(graze))
+    e_g = np.stack([-np.sin(th_r[graze]), np.cos(th_r[graze])], axis=1) * side[:, None]
+    reach = (xy @ e_g.T).max(0)                                   # footprint's extent towards e
+    c_r[graze] = (reach + params.plate_length_m / 2 - rng.uniform(0.001, 0.005, len(graze)))[:, None] * e_g
+    lines_r = (c_r, th_r, pr[:, 2])
 
     picked = {"antipodal": [], "unstable_axis": [], "too_wide": []}   # lists of line records
-    want = {"antipodal": n_good, "unstable_axis": n_bad, "too_wide": n_bad}
+    # too_wide needs a footprint wider than the gripper somewhere; round-robin uses at most a third of them
+    hull_xy = np.asarray(sg.MultiPoint([tuple(p) for p in mesh.vertices[:, :2]]).convex_hull.exterior.coords)
+    diameter = np.linalg.norm(hull_xy[:, None] - hull_xy[None], axis=-1).max()
+    n_wide = -(-n_bad // 3) if diameter > params.max_opening_m else 0
+    want = {"antipodal": n_good, "unstable_axis": n_bad, "too_wide": n_wide}
 
     def take(lines, labels):
         for i0 in range(0, len(lines[0]), batch):
