@@ -67,12 +67,14 @@ def run(n_frames: int = 2000, dt_us: int = 200, preset: str = "davis240", seed: 
     em.feed(samples[1][0], samples[1][1])
     em = DVSEmulator(W, H, params, seed=seed)
     n_ev = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for t_us, frame in samples:
         n_ev += len(em.feed(t_us, frame))
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     sim_s = (samples[-1][0] - samples[0][0]) * 1e-6
-    return dict(samples=len(samples), wall_s=wall, frames_per_s=len(samples) / wall, events=n_ev,
+    return dict(samples=len(samples), wall_s=wall, cpu_s=cpu, frames_per_s=len(samples) / wall,
+                frames_per_cpu_s=len(samples) / cpu, events=n_ev,
                 events_per_wall_s=n_ev / wall, events_per_sim_s=n_ev / sim_s, sim_s=sim_s)
 
 
@@ -86,6 +88,7 @@ def main(argv=None):
     r = run(a.frames, a.dt_us, a.preset, a.seed)
     print(f"emulator {W}x{H}, preset {a.preset}, {r['samples']} samples over {r['sim_s']:.3f} sim s")
     print(f"  frames/s (wall)      {r['frames_per_s']:10.0f}")
+    print(f"  frames/s (CPU time)  {r['frames_per_cpu_s']:10.0f}   (process time; differs from wall on a busy machine)")
     print(f"  events/s (wall)      {r['events_per_wall_s']:10.0f}")
     print(f"  events/s (simulated) {r['events_per_sim_s']:10.0f}   ({r['events']} events)")
     print(f"  sim s per wall s     {r['sim_s'] / r['wall_s']:10.2f}")

@@ -6,7 +6,7 @@ import numbers
 
 import numpy as np
 
-from evgrasp.emulator.kernels import TWO_PI, step_interval
+from evgrasp.emulator.kernels import TWO_PI, pass_a_filter, pass_a_plain, pass_b
 from evgrasp.emulator.params import DVSParams
 from evgrasp.events import EVENT_DTYPE, empty_events
 
@@ -71,11 +71,15 @@ class DVSEmulator:
         else:
             self._drift = np.zeros(n)
             self._leak_phase = np.zeros(n)
-        self._u = np.zeros(n)
-        self._j = np.zeros(n)
-        self._y = np.zeros(n)
-        self._ref = np.zeros(n)
-        self._t_rel = np.full(n, -np.inf)
+        self._u = np.zeros(n)  # last input log(I + eps); replaced by each new input array
+        self._j = np.zeros(n)  # last I + eps
+        self._y = np.zeros(n)  # photoreceptor output (log units)
+        self._y_next = np.zeros(n)
+        self._ref = np.zeros(n)  # reference, in w = y + drift * t coordinates
+        self._hi = np.zeros(n)  # ref + c_on (-BLIND while held in reset)
+        self._lo = np.zeros(n)  # ref - c_off (+BLIND while held in reset)
+        self._t_rel = np.full(n, -np.inf)  # release time of the reset, us since the first sample
+        self._flag = np.zeros(n, np.uint8)
         self._t0_us = None  # time origin (first sample)
         self._t_last_us = None
         self._cap = 4096
@@ -133,7 +137,7 @@ class DVSEmulator:
                 f"log_frame must be log(I + eps) with I >= 0, finite and >= log(eps)={math.log(self.params.eps):.4g} "
                 f"(got min {lo}, max {hi})"
             )
-        u = log_frame.reshape(-1)
+        u = log_frame.reshape(-1).copy()  # becomes state: never keep a view of the caller's array
         p = self.params
         j = np.exp(u) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else u
         return self._advance(t_us, u, j)
@@ -143,11 +147,12 @@ class DVSEmulator:
         p = self.params
         if self._t0_us is None:
             self._t0_us = self._t_last_us = t_us
-            self._u[:] = u
-            self._j[:] = j
+            self._u, self._j = u, j
             self._y[:] = u
             # leak: each pixel starts at a random phase of its leak cycle (v2e)
             self._ref[:] = self._y - self._leak_phase * self._c_on
+            np.add(self._ref, self._c_on, out=self._hi)
+            np.subtract(self._ref, self._c_off, out=self._lo)
             return empty_events()
         t0 = float(self._t_last_us - self._t0_us)
         t1 = float(t_us - self._t0_us)
@@ -171,10 +176,34 @@ class DVSEmulator:
             shot_t = np.zeros(0, np.float64)
             shot_p = np.zeros(0, np.uint8)
         k_max = TWO_PI * p.cutoff_hz * 1e-6
-        et, ei, ep = step_interval(
-            u, j, t0, t1, self._u, self._j, self._y, self._ref, self._c_on, self._c_off, self._drift,
-            self._t_rel, k_max, p.i_ref, float(p.refractory_us), shot_pix, shot_t, shot_p, self._cap,
+        filt = k_max > 0
+        if filt and dt == 0:
+            # a step through the low-pass: y is continuous, nothing fires until time passes
+            self._u, self._j = u, j
+            self._t_last_us = t_us
+            return empty_events()
+        y0, flag = self._y, self._flag
+        if filt and dt > 0:
+            y1 = self._y_next
+            pass_a_filter(u, j, self._u, self._j, y0, self._drift, self._hi, self._lo, y1, flag,
+                          t0, t1, k_max, 1.0 / p.i_ref)
+        else:
+            y1 = y0 if filt else u.astype(np.float64)
+            pass_a_plain(u, self._u, self._drift, self._hi, self._lo, flag, t0, t1)
+        if len(shot_pix):
+            flag[shot_pix] = 1
+        idx = np.flatnonzero(flag)
+        et, ei, ep = pass_b(
+            idx, u, j, self._u, self._j, y0, t0, t1, self._ref, self._c_on, self._c_off, self._drift,
+            self._t_rel, self._hi, self._lo, k_max, p.i_ref, float(p.refractory_us),
+            shot_pix, shot_t, shot_p, self._cap,
         )
+        # the new sample becomes the state
+        self._u, self._j = u, j
+        if y1 is self._y_next:
+            self._y, self._y_next = self._y_next, self._y
+        elif y1 is not y0:
+            self._y = y1
         self._t_last_us = t_us
         n = et.shape[0]
         if n == 0:

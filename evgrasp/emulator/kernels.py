@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 TWO_PI = 2.0 * math.pi
+BLIND = 1e300  # thresholds of a pixel held in reset: -BLIND / +BLIND (finite: pass A uses fastmath)
 
 
 @njit(cache=True, inline="always")
@@ -85,20 +86,72 @@ def _push(buf_t, buf_i, buf_p, n, t, i, p):
     return buf_t, buf_i, buf_p, n + 1
 
 
-@njit(cache=True)
-def step_interval(u1_arr, j1_arr, t0, t1,
-                  u_st, j_st, y_st, ref, c_on, c_off, drift, t_rel,
-                  k_max, i_ref, refr,
-                  shot_pix, shot_t, shot_p, cap):
-    """Advance every pixel from t0 to t1 (us, relative); return events (t float us, flat index, p).
+@njit(cache=True, inline="always")
+def _exp_neg(x):
+    """exp(-x) for x >= 0, branch-free so loops vectorise: exp(-x / 1024) by Taylor (degree 7),
+    squared 10 times; relative error < 1e-11 (x is clamped at 64: exp(-64) ~ 1e-28)."""
+    v = -min(x, 64.0) * (1.0 / 1024.0)
+    p = 1.0 + v * (1.0 + v * (0.5 + v * (1.0 / 6.0 + v * (1.0 / 24.0 + v * (1.0 / 120.0 + v * (1.0 / 720.0 + v * (1.0 / 5040.0)))))))
+    for _ in range(10):
+        p = p * p
+    return p
 
-    u1_arr, j1_arr: (N,) new log(I + eps) and I + eps.  State arrays (N,) are updated in place:
-    u_st, j_st (last input), y_st (photoreceptor), ref (reference R), c_on, c_off (thresholds),
-    drift (leak, log units per us), t_rel (release time of the reset, us).
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, inv_iref):
+    """Vectorised pass, low-pass on, t1 > t0: y1 = exact photoreceptor output at t1; flag = the pixel
+    may fire (w leaves (lo, hi) at an end, or w has an extremum inside the interval)."""
+    dt = t1 - t0
+    inv_dt = 1.0 / dt
+    for i in range(u1.shape[0]):
+        ua = np.float64(u0[i])
+        ub = np.float64(u1[i])
+        s = (ub - ua) * inv_dt
+        jm = 0.5 * (np.float64(j0[i]) + np.float64(j1[i]))
+        k = k_max * min(1.0, jm * inv_iref)
+        a = _exp_neg(k * dt)
+        sk = s / k
+        B = y0[i] - ua + sk
+        yb = ub - sk + B * a
+        y1[i] = yb
+        d = np.float64(drift[i])
+        w0 = y0[i] + d * t0
+        w1 = yb + d * t1
+        g0 = s + d - k * B
+        g1 = s + d - k * B * a
+        h = hi[i]
+        l = lo[i]
+        flag[i] = (np.uint8(w0 >= h) | np.uint8(w1 >= h) | np.uint8(w0 <= l) | np.uint8(w1 <= l)
+                   | (np.uint8(g0 > 0.0) ^ np.uint8(g1 > 0.0)))
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def pass_a_plain(u1, u0, drift, hi, lo, flag, t0, t1):
+    """Vectorised pass, no low-pass (y = u): flag the pixels whose w leaves (lo, hi)."""
+    for i in range(u1.shape[0]):
+        d = np.float64(drift[i])
+        w0 = np.float64(u0[i]) + d * t0
+        w1 = np.float64(u1[i]) + d * t1
+        h = hi[i]
+        l = lo[i]
+        flag[i] = np.uint8(w0 >= h) | np.uint8(w1 >= h) | np.uint8(w0 <= l) | np.uint8(w1 <= l)
+
+
+@njit(cache=True)
+def pass_b(idx, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
+           ref, c_on, c_off, drift, t_rel, hi_thr, lo_thr,
+           k_max, i_ref, refr,
+           shot_pix, shot_t, shot_p, cap):
+    """Events of the flagged pixels idx (ascending) from t0 to t1 (us, relative).
+
+    u1_arr, j1_arr: (N,) new log(I + eps) and I + eps; u_st, j_st, y_st: the values at t0.
+    Updated in place: ref (reference R), t_rel (release time of the reset, us) and the
+    thresholds hi_thr = R + c_on, lo_thr = R - c_off that pass A tests (-BLIND / +BLIND while the
+    pixel is held in reset, so that its release is processed).
     k_max: 2 pi cutoff in rad/us (0 disables the low-pass).  refr: refractory, us.
-    shot_pix, shot_t, shot_p: shot-noise candidates sorted by pixel then time.
+    shot_pix, shot_t, shot_p: shot-noise candidates sorted by pixel then time (all in idx).
+    Returns events (t float us relative, flat pixel index, p).
     """
-    n_pix = u1_arr.shape[0]
     dt = t1 - t0
     filt = k_max > 0.0
     buf_t = np.empty(cap, np.float64)
@@ -107,8 +160,9 @@ def step_interval(u1_arr, j1_arr, t0, t1,
     n = 0
     sp = 0
     n_shot = shot_pix.shape[0]
-    for i in range(n_pix):
-        u0 = u_st[i]
+    for q in range(idx.shape[0]):
+        i = idx[q]
+        u0 = np.float64(u_st[i])
         u1 = np.float64(u1_arr[i])
         j1 = np.float64(j1_arr[i])
         y0 = y_st[i]
@@ -120,7 +174,7 @@ def step_interval(u1_arr, j1_arr, t0, t1,
         if dt > 0.0:
             s = (u1 - u0) / dt
             if filt:
-                jm = 0.5 * (j_st[i] + j1)
+                jm = 0.5 * (np.float64(j_st[i]) + j1)
                 k = k_max * min(1.0, jm / i_ref)
                 a = math.exp(-k * dt)
                 B = y0 - u0 + s / k
@@ -136,9 +190,6 @@ def step_interval(u1_arr, j1_arr, t0, t1,
             a = 1.0
             B = 0.0
             y1 = y0 if filt else u1
-        u_st[i] = u1
-        j_st[i] = j1
-        y_st[i] = y1
         if tr > t1 and not has_shot:
             continue  # blind the whole interval
         w0 = y0 + d * t0
@@ -159,7 +210,7 @@ def step_interval(u1_arr, j1_arr, t0, t1,
                         hi = max(hi, wm)
                         lo = min(lo, wm)
         if tr <= t0 and not has_shot and hi < R + c_on[i] and lo > R - c_off[i]:
-            continue  # fast path: no event
+            continue  # no event after all
         # --- slow path: events in time order ---
         con = c_on[i]
         coff = c_off[i]
@@ -182,6 +233,7 @@ def step_interval(u1_arr, j1_arr, t0, t1,
                     t_rel[i] = t0 + refr
                     break
             ref[i] = R
+            _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr)
             continue
         ta = 0.0  # current time, tau from t0
         if tr > t0:
@@ -262,4 +314,15 @@ def step_interval(u1_arr, j1_arr, t0, t1,
         while sp < n_shot and shot_pix[sp] == i:
             sp += 1
         ref[i] = R
+        _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr)
     return buf_t[:n], buf_i[:n], buf_p[:n]
+
+
+@njit(cache=True)
+def _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr):
+    if t_rel[i] > t1:
+        hi_thr[i] = -BLIND
+        lo_thr[i] = BLIND
+    else:
+        hi_thr[i] = R + c_on[i]
+        lo_thr[i] = R - c_off[i]
