@@ -45,8 +45,9 @@
     <!-- Overhead directional light; no specular term and no shadow (see the budget above). -->
     <light name="top" pos="0 0 2.5" dir="0 0 -1" type="directional" diffuse="0.55 0.55 0.55"
       specular="0 0 0" ambient="0 0 0" castshadow="false"/>
-    <!-- Floor 0.75 m below the table top (standard table height). -->
-    <geom name="floor" class="scene" type="plane" size="0 0 0.05" pos="0 0 -0.75" material="floor"/>
+    <!-- Floor 0.75 m below the table top (standard table height); 8 m x 8 m, drawn in 1 m tiles
+         (a finer render grid costs more GPU/CPU time than the whole rest of the scene). -->
+    <geom name="floor" class="scene" type="plane" size="4 4 1" pos="0 0 -0.75" material="floor"/>
     <!-- Table: 1.4 m x 0.9 m top, 40 mm thick, centred under the object; the arm stands on
          its -x end. -->
     <body name="table">

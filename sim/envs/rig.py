@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -71,7 +72,7 @@ class RigConfig:
     dark_scale: float = 0.04              # dim room: 25x fewer photons (~ 500 lux -> 20 lux)
     led_lighting: str = "bright"          # lighting of the two LED steps
     motion_period_s: float = 2.0          # period of the rotating/tilting motion
-    camera_height_m: float = 0.32         # camera-to-pivot distance (pivot: object centre on the table)
+    camera_height_m: float = 0.32         # camera-to-pivot distance (pivot: footprint centre on the table)
     tilt_deg: float = 12.0                # cone half-angle of the optical axis about the vertical
     yaw_deg: float = 12.0                 # roll amplitude about the optical axis
     periods_per_step: int = 2             # Section II-B: each step lasts >= 2 periods
@@ -221,7 +222,11 @@ class GraspRig:
 
         # --- object and grasps
         self.object = get_object(cfg.object_name, seed=cfg.object_seed, mesh_dir=cfg.mesh_dir)
-        self.object_pos0 = np.array([0.0, 0.0, 0.0])  # object centre (com xy) at the world origin
+        self.object_pos0 = np.array([0.0, 0.0, 0.0])  # object frame (com above its origin) at the world origin
+        # The camera orbits the centre of the object's footprint (its bounding box on the table),
+        # so long, unbalanced objects (hammers) stay centred in the image.
+        b = self.object.mesh.bounds
+        self.pivot = self.object_pos0 + np.array([(b[0, 0] + b[1, 0]) / 2, (b[0, 1] + b[1, 1]) / 2, 0.0])
         cand = grasp_candidates(self.object, rng_grasp, cfg.grasp_params)
         self.grasps_world = corners_in_world(widen_grasps(cand.corners, cfg.led_clearance_m), self.object_pos0)
         self.grasps_world[..., 2] = 0.0
@@ -311,6 +316,7 @@ class GraspRig:
     def _simulate(self):
         """Camera trajectory -> IK (one period) -> servo references -> physics over the episode."""
         cfg, m, d = self.config, self.model, self.data
+        tic = time.perf_counter()
         self.ik = ik = motion.ArmIK(ARM_XML, self.arm_base_pose)
         n = int(cfg.ik_samples_per_period)
         T = cfg.motion_period_s
@@ -340,11 +346,13 @@ class GraspRig:
         d.time = t_s[0]
         qpos = np.empty((n_steps, m.nq))
         qpos[0] = d.qpos
+        tic_phys = time.perf_counter()
         for i in range(1, n_steps):
             d.ctrl[self.arm_act] = ctrl[i - 1]
             mujoco.mj_step(m, d)
             qpos[i] = d.qpos
         self.qpos = qpos
+        self.timing = {"ik_s": tic_phys - tic, "physics_s": time.perf_counter() - tic_phys, "physics_steps": n_steps - 1}
         self.warnings = {mujoco.mjtWarning(i).name: int(d.warning[i].number) for i in range(len(d.warning))
                          if d.warning[i].number}
         if self.warnings:
@@ -357,7 +365,7 @@ class GraspRig:
     def desired_camera_pose(self, t_s) -> np.ndarray:
         """(T,) seconds -> (T, 4, 4) commanded world-from-camera (OpenCV axes)."""
         c = self.config
-        return motion.camera_poses(t_s, self.object_pos0, c.camera_height_m, c.tilt_deg, c.yaw_deg,
+        return motion.camera_poses(t_s, self.pivot, c.camera_height_m, c.tilt_deg, c.yaw_deg,
                                    c.motion_period_s)
 
     def _set_time(self, t_us: int):

@@ -1,0 +1,75 @@
+"""Render and simulation timings of the default scene: ``python -m sim.envs.bench``.
+
+Prints the time per wrist-camera frame at the camera's resolution (RGB, depth, segmentation,
+LED layers, brute-force intensity), compositing and ground truth per sample, the physics step
+time, and the share of each in one simulated millisecond at one render per millisecond.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from sim.envs import GraspRig, RigConfig, compose
+
+
+def _per_call(fn, ts, repeat=1):
+    fn(int(ts[0]))  # warm-up (GL context, buffers)
+    t = time.perf_counter()
+    for _ in range(repeat):
+        for x in ts:
+            fn(int(x))
+    return (time.perf_counter() - t) / (repeat * len(ts))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--object", default="mug_00", help="object name (default mug_00)")
+    ap.add_argument("--frames", type=int, default=200, help="frames per measurement (default 200)")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+
+    t = time.perf_counter()
+    rig = GraspRig(RigConfig(object_name=a.object), seed=a.seed)
+    build = time.perf_counter() - t
+    cam = rig.camera
+    step_us = rig.timing["physics_s"] / rig.timing["physics_steps"] * 1e6
+    print(f"scene: {a.object}, {cam.width}x{cam.height}, {rig.model.ngeom} geoms, episode {rig.duration_us / 1e6:.1f} s "
+          f"(+{-rig.t0_us / 1e6:.1f} s settle), physics dt {rig.dt_us} us")
+    print(f"construction {build:.2f} s: IK {rig.timing['ik_s']:.2f} s, physics {rig.timing['physics_s']:.2f} s "
+          f"({rig.timing['physics_steps']} steps, {step_us:.1f} us/step incl. Python loop)")
+
+    rng = np.random.default_rng(0)
+    led = [s for s in rig.steps if s.leds is not None][0]
+    ts = np.sort(rng.integers(led.t_start_us, led.t_end_us, a.frames))
+    rows = {
+        "render RGB": lambda x: rig.render_rgb(x),
+        "render depth": lambda x: rig.render_depth(x),
+        "render segmentation": lambda x: rig.render_segmentation(x),
+        "layers (RGB + intensity + LED ids)": lambda x: rig.layers(x),
+        "intensity (brute force)": lambda x: rig.intensity(x),
+    }
+    res = {k: _per_call(f, ts) for k, f in rows.items()}
+    L = rig.layers(int(ts[0]))
+    states = rng.random((a.frames, 4)) < 0.5
+    t = time.perf_counter()
+    for s in states:
+        compose(L, s)
+    res["compose (LED switch frame)"] = (time.perf_counter() - t) / a.frames
+    gt_t = np.arange(led.t_start_us, led.t_start_us + 1000 * a.frames, 1000)
+    t = time.perf_counter()
+    rig.ground_truth(gt_t)
+    res["ground truth (per 1 ms sample)"] = (time.perf_counter() - t) / len(gt_t)
+    for k, v in res.items():
+        print(f"{k:38s} {v * 1e3:8.3f} ms")
+    phys_s = step_us * 1e-6 * (1000 / rig.dt_us)  # physics time per simulated ms
+    for k in ("render RGB", "render depth", "render segmentation", "layers (RGB + intensity + LED ids)"):
+        tot = phys_s + res[k]
+        print(f"one simulated ms + one {k.split(' (')[0].replace('render ', '')} frame: {tot * 1e3:.2f} ms wall, "
+              f"physics {100 * phys_s / tot:.1f} %, rendering {100 * res[k] / tot:.1f} %")
+    rig.close()
+
+
+if __name__ == "__main__":
+    main()
