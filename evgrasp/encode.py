@@ -170,16 +170,16 @@ def _encode_kernel(t, x, y, ihs, i0s, i1s, t0s, dur_us, lut, step, threshold, in
     """Encode windows k = 0..N-1 into out (N, H, W, C).
 
     Window k: events i0s[k]:i1s[k], start t0s[k], length dur_us; LIF also integrates the history
-    events ihs[k]:i0s[k] (without counting their firings).  t must be sorted.  out must be
-    zero-filled: only pixels with events are written.  c_f, c_s, c_l: output channel of
-    Frequency, SAE, LIF, or -1 to skip it.  Returns the number of events outside the H x W
-    sensor (skipped).
+    events ihs[k]:i0s[k] (without counting their firings).  t must be sorted, and the history plus
+    the window shorter than 2**31 µs.  out must be zero-filled: only pixels with events are
+    written.  c_f, c_s, c_l: output channel of Frequency, SAE, LIF, or -1 to skip it.  Returns
+    the number of events in the windows outside the H x W sensor (skipped).
     """
     n_win, height, width = out.shape[0], out.shape[1], out.shape[2]
     n_pix = height * width
-    # Per-pixel state, one row per pixel for locality: [stamp, count, latest t, firings];
-    # reset lazily: stamp == k + 1 once the pixel has had an event for window k.
-    st = np.zeros((n_pix, 4), np.int64)
+    # Per-pixel state, one int32 row per pixel (small, for the cache): [stamp, count, latest t - t_ref,
+    # firings]; reset lazily: stamp == k + 1 once the pixel has had an event for window k.
+    st = np.zeros((n_pix, 4), np.int32)
     v = np.zeros(n_pix, np.float64)  # LIF potential; its last update is the latest t (t is sorted)
     touched = np.empty(n_pix, np.int64)
     two_t = 2 * dur_us
@@ -187,38 +187,59 @@ def _encode_kernel(t, x, y, ihs, i0s, i1s, t0s, dur_us, lut, step, threshold, in
     for k in range(n_win):
         t0 = t0s[k]
         n_touched = 0
-        i_start = ihs[k] if c_l >= 0 else i0s[k]
-        for i in range(i_start, i1s[k]):
+        stamp = np.int32(k + 1)
+        has_history = c_l >= 0 and ihs[k] < i0s[k]
+        t_ref = np.int64(t[ihs[k]]) if has_history else t0
+        if has_history:
+            # LIF only: integrate the history, firings not counted
+            for i in range(ihs[k], i0s[k]):
+                xi = np.int64(x[i])
+                yi = np.int64(y[i])
+                if xi < 0 or xi >= width or yi < 0 or yi >= height:
+                    continue
+                tr = np.int32(np.int64(t[i]) - t_ref)
+                q = yi * width + xi
+                if st[q, 0] != stamp:
+                    st[q, 0] = stamp
+                    st[q, 1] = 0
+                    st[q, 3] = 0
+                    touched[n_touched] = q
+                    n_touched += 1
+                    vv = step
+                else:
+                    vv = _lif_update(v[q], tr - st[q, 2], step, inv_tau)
+                v[q] = 0.0 if vv > threshold else vv
+                st[q, 2] = tr
+        for i in range(i0s[k], i1s[k]):
             xi = np.int64(x[i])
             yi = np.int64(y[i])
             if xi < 0 or xi >= width or yi < 0 or yi >= height:
-                if i >= i0s[k]:
-                    bad += 1
+                bad += 1
                 continue
-            ti = np.int64(t[i])
+            tr = np.int32(np.int64(t[i]) - t_ref)
             q = yi * width + xi
-            counted = i >= i0s[k]
-            if st[q, 0] != k + 1:
+            if st[q, 0] != stamp:
                 # first event at this pixel for window k: LIF starts from v = 0
-                st[q, 0] = k + 1
-                st[q, 1] = 0
+                st[q, 0] = stamp
+                st[q, 1] = 1
                 st[q, 3] = 0
-                vv = step
                 touched[n_touched] = q
                 n_touched += 1
-            elif c_l >= 0:
-                vv = _lif_update(v[q], ti - st[q, 2], step, inv_tau)
+                if c_l >= 0:
+                    if step > threshold:
+                        st[q, 3] = 1
+                        v[q] = 0.0
+                    else:
+                        v[q] = step
             else:
-                vv = 0.0
-            if c_l >= 0:
-                if vv > threshold:
-                    vv = 0.0
-                    if counted:
-                        st[q, 3] += 1
-                v[q] = vv
-            st[q, 2] = ti
-            if counted:
                 st[q, 1] += 1
+                if c_l >= 0:
+                    vv = _lif_update(v[q], tr - st[q, 2], step, inv_tau)
+                    if vv > threshold:
+                        vv = 0.0
+                        st[q, 3] += 1
+                    v[q] = vv
+            st[q, 2] = tr
         for j in range(n_touched):
             q = touched[j]
             if st[q, 1] == 0:
@@ -229,7 +250,7 @@ def _encode_kernel(t, x, y, ihs, i0s, i1s, t0s, dur_us, lut, step, threshold, in
                 out[k, r, c, c_f] = lut[min(st[q, 1], 255)]
             if c_s >= 0:
                 # round half up of 255 (t_p - t0) / T, exact: floor((510 (t_p - t0) + T) / 2T)
-                out[k, r, c, c_s] = (510 * (st[q, 2] - t0) + dur_us) // two_t
+                out[k, r, c, c_s] = (510 * (np.int64(st[q, 2]) + t_ref - t0) + dur_us) // two_t
             if c_l >= 0:
                 out[k, r, c, c_l] = lut[min(st[q, 3], 255)]
     return bad
@@ -287,6 +308,9 @@ def _run(t, x, y, t0s, window_us, width, height, encoding, lif_params):
     if not isinstance(lif_params, LIFParams):
         raise ValueError(f"lif_params must be an evgrasp.encode.LIFParams, got {type(lif_params).__name__}")
     c_f, c_s, c_l, n_ch = _channels(encoding)
+    if int(window_us) + int(lif_params.history_us) >= 2 ** 31:
+        raise ValueError(f"window_us + LIFParams.history_us must be under 2**31 µs (35 min), "
+                         f"got {window_us} + {lif_params.history_us}; encode shorter windows")
     t0s = np.ascontiguousarray(t0s, dtype=np.int64)
     i0s = _searchsorted_left(t, t0s)
     i1s = _searchsorted_left(t, t0s + int(window_us))

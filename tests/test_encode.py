@@ -254,6 +254,12 @@ def test_validation_errors():
     with pytest.raises(ValueError):
         E.LIFParams(threshold=float("nan"))
     with pytest.raises(ValueError):
+        E.LIFParams(history_us=-1)
+    with pytest.raises(ValueError):
+        E.LIFParams(history_us=2.5)
+    with pytest.raises(ValueError):
+        E.encode_windows(e, [0], 2 ** 31, 8, 8)   # relative times must fit int32
+    with pytest.raises(ValueError):
         E.EncodeParams(window_ms=0)
     with pytest.raises(ValueError):
         E.encode_windows(e, [0], 100, 8, 8, encoding="rgb")
