@@ -63,3 +63,32 @@ def test_evaluate_trial_on_synthetic_stream_and_noise():
     s = summarise([{"methods": metrics}])
     assert s["smp"]["failed"] == 0 and s["pf"]["trials"] == 1
     json.dumps({k: v for k, v in s.items()})  # JSON-able
+
+
+def test_synthetic_trial_ground_truth():
+    from evgrasp.tracking.synth import synthetic_trial
+
+    a = synthetic_trial(3, occlusion_prob=1.0)
+    b = synthetic_trial(3, occlusion_prob=1.0)
+    assert np.array_equal(a["events"], b["events"])  # deterministic by seed
+    (led, (t0, t1)), = a["info"]["hidden"].items()
+    t = a["gt_t_us"]
+    hidden = (t >= t0) & (t < t1)
+    assert not a["gt_visible"][hidden, int(led)].any() and a["gt_visible"][~hidden, int(led)].all()
+    # the events of a visible LED are where the ground truth says
+    ev = a["events"]
+    g = a["gt_px"][100]
+    near = np.hypot(ev["x"] - g[0, 0], ev["y"] - g[0, 1]) < 3
+    assert np.count_nonzero(near & (ev["t"] >= 90_000) & (ev["t"] < 110_000)) >= 4
+
+
+def test_cli_writes_table_json_and_plots(tmp_path):
+    from evgrasp.tracking.evaluate import main
+
+    assert main(["--synthetic", "1", "--out", str(tmp_path), "--plots", "1", "--noise-hz", "0,30"]) == 0  # ~2 s idle
+    rep = json.loads((tmp_path / "results.json").read_text())
+    assert len(rep["trials"]) == 2 and set(rep["trials"][0]["methods"]) == {"smp", "pf"}
+    table = (tmp_path / "table.md").read_text()
+    assert "SMP filter" in table and "general particle filter" in table and "noise 30 Hz" in table
+    assert (tmp_path / "trails_synthetic_0.png").stat().st_size > 10_000
+    assert (tmp_path / "overlay_synthetic_0.png").stat().st_size > 10_000
