@@ -12,6 +12,7 @@ See docs/cli.md for every option.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 
@@ -38,6 +39,8 @@ def generation_parser() -> argparse.ArgumentParser:
     p.add_argument("--led-periods", type=_periods, default=None, metavar="US,US,US,US",
                    help="LED blinking periods in microseconds (default 3000,3800,4400,5000, Section III-A)")
     p.add_argument("--mesh-dir", default=None, help="a folder of your own OBJ/STL meshes to use as objects")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="overrides",
+                   help="override a rig setting (a sim.envs.RigConfig field), e.g. --set motion_period_s=3.0")
     p.add_argument("--overwrite", action="store_true", help="regenerate episodes that already exist")
     p.add_argument("--no-previews", action="store_true", help="skip the PNG/GIF previews")
     p.add_argument("--workers", type=int, default=1, help="local worker processes")
@@ -61,7 +64,8 @@ def main(argv=None) -> int:
     try:
         cfg = RunConfig(preset=args.preset, objects=tuple(args.objects or ()), seed=args.seed,
                         episodes_per_object=args.episodes_per_object, led_periods_us=args.led_periods,
-                        lighting=args.lighting, mesh_dir=args.mesh_dir, previews=not args.no_previews)
+                        lighting=args.lighting, mesh_dir=args.mesh_dir, previews=not args.no_previews,
+                        rig_overrides=_overrides(args.overrides))
         if args.workers < 1:
             raise ValueError("--workers must be at least 1")
         summary = generate(cfg, args.out, overwrite=args.overwrite, workers=args.workers, ray_address=args.ray,
@@ -82,6 +86,20 @@ def main(argv=None) -> int:
     return 0
 
 
+def _overrides(items) -> tuple:
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set wants FIELD=VALUE, got {item!r}")
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError:
+            pass
+        out.append((key.strip(), value))
+    return tuple(out)
+
+
 def _verify(argv) -> int:
     p = argparse.ArgumentParser(prog="generate.py verify", description="check a dataset folder against its manifest")
     p.add_argument("dir")
@@ -99,6 +117,7 @@ def _verify(argv) -> int:
     if bad and args.repair:
         run = load_manifest(args.dir)["run"]
         run.pop("config_hash", None)
+        run["rig_overrides"] = tuple(tuple(kv) for kv in run.get("rig_overrides", ()))
         cfg = RunConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in run.items()})
         generate(cfg, args.dir, overwrite=True, only=set(bad))
         return _verify([args.dir])

@@ -35,6 +35,7 @@ class RunConfig:
     led_periods_us: tuple | None = None
     lighting: str = "bright"  # lighting of the two LED steps; the object steps are dark then bright (Section II-B)
     mesh_dir: str | None = None
+    rig_overrides: tuple = ()  # ((field, value), ...) applied to sim.envs.RigConfig, e.g. (("motion_period_s", 3.0),)
     previews: bool = True
 
     def __post_init__(self):
@@ -65,7 +66,7 @@ class Episode:
 
 
 def plan_episodes(cfg: RunConfig) -> list[Episode]:
-    from sim.envs import resolve_objects
+    from sim.envs.objects import resolve_objects
 
     from evgrasp.record import episode_seed
 
@@ -81,8 +82,13 @@ def plan_episodes(cfg: RunConfig) -> list[Episode]:
 def rig_config(cfg: RunConfig, object_name: str):
     from sim.envs import RigConfig
 
+    names = {f.name for f in dataclasses.fields(RigConfig)}
+    for k, _ in cfg.rig_overrides:
+        if k not in names:
+            raise ValueError(f"unknown rig setting {k!r}; settable fields: {', '.join(sorted(names))}")
     rc = RigConfig.smoke() if cfg.preset == "smoke" else RigConfig()
-    kw = {"object_name": object_name, "led_lighting": cfg.lighting, "mesh_dir": cfg.mesh_dir}
+    kw = {"object_name": object_name, "led_lighting": cfg.lighting, "mesh_dir": cfg.mesh_dir,
+          **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.rig_overrides}}
     if cfg.led_periods_us is not None:
         kw["led_periods_us"] = tuple(cfg.led_periods_us)
     return dataclasses.replace(rc, **kw)
@@ -169,7 +175,9 @@ def generate(cfg: RunConfig, out_dir, *, overwrite: bool = False, workers: int =
     todo = []
     for ep in plan:
         p = episode_path(out, ep.episode_id)
-        done = p.exists() and is_complete(p) and ep.episode_id in manifest["episodes"] and not overwrite
+        entry = manifest["episodes"].get(ep.episode_id)
+        done = (not overwrite and entry is not None and entry["config_hash"] == cfg.hash() and is_complete(p)
+                and os.path.getsize(p) == entry["bytes"] and file_sha256(p) == entry["sha256"])
         if not done:
             p.with_name(p.name + ".tmp").unlink(missing_ok=True)  # an interrupted write: redo it
             todo.append(ep)
@@ -221,10 +229,7 @@ def generate(cfg: RunConfig, out_dir, *, overwrite: bool = False, workers: int =
 
 
 def _expected_ms(cfg: RunConfig, ep: Episode) -> float:
-    from sim.envs import GraspRig  # noqa: F401  (cheap: the config alone gives the duration)
-
-    rc = rig_config(cfg, ep.object_name)
-    return rc.duration_us / 1000.0 if hasattr(rc, "duration_us") else 0.0
+    return rig_config(cfg, ep.object_name).duration_us / 1000.0
 
 
 def verify(out_dir) -> dict:

@@ -31,13 +31,15 @@ class SamplingParams:
 
     max_dt_us: longest interval between renders (1 kHz: the image moves < 1 px per render).
     min_dt_us: shortest interval adaptive refinement may reach.
-    max_log_change: refinement bound, as a fraction of min(c_pos, c_neg) (ESIM uses ~0.5 and below).
+    max_log_change: refinement bound, as a fraction of min(c_pos, c_neg) (ESIM's adaptive sampling).
+    refine_quantile: the share of scene pixels that must respect that bound (see ``needs_refinement``).
     flush_ms: events are written to the file every this many milliseconds of simulated time.
     """
 
     max_dt_us: int = 1000
     min_dt_us: int = 250
     max_log_change: float = 1.0
+    refine_quantile: float = 0.999
     flush_ms: int = 200
 
     def __post_init__(self):
@@ -45,6 +47,8 @@ class SamplingParams:
             raise ValueError(f"need 0 < min_dt_us <= max_dt_us, got {self.min_dt_us}, {self.max_dt_us}")
         if self.max_log_change <= 0:
             raise ValueError("max_log_change must be positive")
+        if not 0 < self.refine_quantile <= 1:
+            raise ValueError("refine_quantile must be in (0, 1]")
 
 
 def episode_seed(run_seed: int, object_name: str, index: int) -> int:
@@ -81,61 +85,78 @@ def switch_times(rig, t0_us: int, t1_us: int) -> np.ndarray:
 
 
 class _Recorder:
-    """Feeds the emulator frame by frame over one episode (see the module docstring)."""
+    """Feeds the emulator frame by frame over one episode (see the module docstring).
+
+    Frames are handled in log space, log(I + eps), and given to ``DVSEmulator.feed_log``.
+    """
 
     def __init__(self, rig, emulator: DVSEmulator, sampling: SamplingParams, eps: float, c_min: float):
-        from sim.envs import compose
-
         self.rig, self.emu, self.sampling = rig, emulator, sampling
-        self.compose = compose
         self.eps, self.bound = eps, sampling.max_log_change * c_min
         self.t_last = None
         self.timing = {"render_s": 0.0, "emulate_s": 0.0, "compose_s": 0.0}
         self.renders = 0
         self.feeds = 0
 
-    def layers(self, t_us):
+    def sample(self, t_us):
+        """Render at t: (log base (H,W), led_id (H,W), log of the lit value of each LED (4,))."""
         t = time.perf_counter()
         lay = self.rig.layers(int(t_us))
         self.timing["render_s"] += time.perf_counter() - t
         self.renders += 1
-        return lay, np.log(lay.base + self.eps)
+        return np.log(lay.base + np.float32(self.eps)), lay.led_id, np.log(np.asarray(lay.led_on) + self.eps)
 
-    def feed(self, t_us: int, frame: np.ndarray, out: list):
+    def frame(self, log_base, sample, state):
+        """LED pixels of ``sample`` lit per ``state`` over ``log_base`` (the base holds dark LEDs)."""
+        _, led_id, log_on = sample
+        if not np.any(state):
+            return log_base
+        out = log_base.copy()
+        for k in np.flatnonzero(state):
+            out[led_id == k] = log_on[k]
+        return out
+
+    def feed(self, t_us: int, log_frame: np.ndarray, out: list):
         if self.t_last is not None and t_us <= self.t_last:
             return
         t = time.perf_counter()
-        ev = self.emu.feed(int(t_us), frame)
+        ev = self.emu.feed_log(int(t_us), log_frame)
         self.timing["emulate_s"] += time.perf_counter() - t
         self.feeds += 1
         self.t_last = t_us
         if len(ev):
             out.append(ev)
 
+    def needs_refinement(self, A, B) -> bool:
+        """ESIM-style bound on the log change between renders, on the ``refine_quantile`` of the pixels.
+
+        The renderer has no anti-aliasing: an edge pixel jumps in one step whatever the sampling
+        rate, so the bound is tested on a high quantile of the scene pixels, not on their maximum.
+        """
+        mask = (A[1] < 0) & (B[1] < 0)
+        if not mask.any():
+            return False
+        over = np.count_nonzero((np.abs(B[0] - A[0]) > self.bound) & mask)
+        return over > (1.0 - self.sampling.refine_quantile) * np.count_nonzero(mask)
+
     def interval(self, ta, A, tb, B, out: list):
-        """Frames in (ta, tb]; A, B = (layers, log base) at ta and tb."""
-        (la, loga), (lb, logb) = A, B
-        if tb - ta > self.sampling.min_dt_us:
-            mask = (la.led_id < 0) & (lb.led_id < 0)
-            if mask.any() and np.max(np.abs(logb - loga)[mask]) > self.bound:
-                tm = (ta + tb) // 2
-                M = self.layers(tm)
-                self.interval(ta, A, tm, M, out)
-                self.interval(tm, M, tb, B, out)
-                return
+        """Frames in (ta, tb]; A, B = samples at ta and tb."""
+        if tb - ta > self.sampling.min_dt_us and self.needs_refinement(A, B):
+            tm = (ta + tb) // 2
+            M = self.sample(tm)
+            self.interval(ta, A, tm, M, out)
+            self.interval(tm, M, tb, B, out)
+            return
         t = time.perf_counter()
         frames = []
         for ts in switch_times(self.rig, ta, tb - 1):
-            alpha = (ts - ta) / (tb - ta)
-            lay = la if alpha < 0.5 else lb
+            near = A if (ts - ta) * 2 < (tb - ta) else B
             for tf in (ts - 1, ts):  # the old state up to the instant, the new one from it: an exact edge
                 if tf <= ta:
                     continue
-                a = (tf - ta) / (tb - ta)
-                base = np.exp((1 - a) * loga + a * logb) - self.eps
-                frames.append((tf, self.compose(dataclasses.replace(lay, base=base.astype(np.float32)),
-                                                self.rig.led_state(tf))))
-        frames.append((tb, self.compose(lb, self.rig.led_state(tb))))
+                a = np.float32((tf - ta) / (tb - ta))
+                frames.append((tf, self.frame((1 - a) * A[0] + a * B[0], near, self.rig.led_state(tf))))
+        frames.append((tb, self.frame(B[0], B, self.rig.led_state(tb))))
         self.timing["compose_s"] += time.perf_counter() - t
         for tf, fr in frames:
             self.feed(tf, fr, out)
@@ -163,13 +184,13 @@ def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampli
     wall0 = time.perf_counter()
     with EpisodeWriter(path, width=cam.width, height=cam.height, K=cam.K, attrs=meta, overwrite=overwrite) as w:
         t_prev = 0
-        prev = rec.layers(0)
-        rec.feed(0, rec.compose(prev[0], rig.led_state(0)), [])  # sets the reference levels
+        prev = rec.sample(0)
+        rec.feed(0, rec.frame(prev[0], prev, rig.led_state(0)), [])  # sets the reference levels
         pending: list = []
         next_flush = sampling.flush_ms * 1000
         while t_prev < duration:
             t_next = min(t_prev + sampling.max_dt_us, duration)
-            cur = rec.layers(t_next)
+            cur = rec.sample(t_next)
             chunk: list = []
             rec.interval(t_prev, prev, t_next, cur, chunk)
             pending.extend(chunk)

@@ -1,0 +1,60 @@
+"""The recorder: LED switching instants, compositing against brute-force renders, blink edges in the events."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from evgrasp.emulator import DVSParams
+from evgrasp.io import EpisodeFile
+from evgrasp.record import SamplingParams, _Recorder, episode_seed, record_episode, switch_times
+from evgrasp.emulator import DVSEmulator
+
+
+@pytest.fixture(scope="module")
+def rig():
+    from sim.envs import GraspRig, RigConfig
+
+    cfg = dataclasses.replace(RigConfig.smoke(), motion_period_s=0.1, gap_s=0.02, settle_s=0.2)
+    return GraspRig(cfg, seed=5)
+
+
+def test_switch_times_match_a_microsecond_scan(rig):
+    s = next(s for s in rig.steps if s.leds == "good")
+    t0, t1 = s.t_start_us - 3000, s.t_start_us + 12_000  # includes the step's start
+    got = switch_times(rig, t0, t1)
+    states = np.array([rig.led_state(t) for t in range(t0, t1 + 1)])
+    brute = np.arange(t0 + 1, t1 + 1)[np.any(states[1:] != states[:-1], axis=1)]
+    np.testing.assert_array_equal(got, brute)
+
+
+def test_composited_frames_equal_brute_force_renders(rig):
+    p = DVSParams()
+    rec = _Recorder(rig, DVSEmulator(rig.camera.width, rig.camera.height, p), SamplingParams(), p.eps, 0.2)
+    rng = np.random.default_rng(0)
+    for s in rig.steps[:2]:
+        for t in rng.integers(s.t_start_us, s.t_end_us, 3):
+            sample = rec.sample(int(t))
+            for _ in range(3):
+                state = rng.random(4) < 0.5
+                brute = np.log(rig.intensity(int(t), state) + np.float32(p.eps))
+                np.testing.assert_array_equal(rec.frame(sample[0], sample, state), brute)
+
+
+def test_episode_blink_edges_and_seed(rig, tmp_path):
+    cfg = dataclasses.replace(rig.config)
+    st = record_episode(rig, tmp_path / "e.h5", seed=1, dvs=DVSParams.ideal())
+    assert st["events"] > 0
+    with EpisodeFile(tmp_path / "e.h5") as f:
+        s = f.step("led_good")
+        ev = f.events(s.t_start_us, s.t_end_us)
+        led_px = f.gt("led_px")[s.t_start_us // 1000:s.t_end_us // 1000]
+        # With an ideal sensor the ON events of an LED pixel fall at that LED's on-edges (+- 1 us).
+        k = 0
+        period, phase = int(f.scene("led_period_us")[k]), int(f.scene("led_phase_us")[k])
+        xy = np.round(np.nanmedian(led_px[:, k], axis=0)).astype(int)
+        on = ev[(ev["x"] == xy[0]) & (ev["y"] == xy[1]) & (ev["p"] == 1)]
+        assert len(on) >= 0.5 * (s.t_end_us - s.t_start_us) / period
+        dist = np.abs(((on["t"] - phase) + period / 2) % period - period / 2)
+        assert np.median(dist) <= 1
+        assert f.attrs["object"] == cfg.object_name and f.steps[0].name == "led_good"
+    assert episode_seed(0, "box_00", 0) == episode_seed(0, "box_00", 0) != episode_seed(0, "box_00", 1)
