@@ -247,6 +247,14 @@ def test_errors_bad_mesh_folders(tmp_path):
     with pytest.raises(ValueError) as e:
         load_mesh_folder(d)
     _one_line(e)
+    # empty files
+    for fname, text in (("empty.obj", ""), ("empty.stl", "solid x\nendsolid x\n")):
+        d = tmp_path / fname.replace(".", "_")
+        d.mkdir()
+        (d / fname).write_text(text)
+        with pytest.raises(ValueError) as e:
+            load_mesh_folder(d)
+        assert "empty" in _one_line(e)
     # open tube: not watertight and not fillable
     d = tmp_path / "open"
     d.mkdir()
@@ -270,3 +278,26 @@ def test_errors_bad_mesh_folders(tmp_path):
     with pytest.raises(ValueError) as e:
         load_mesh_folder(d)
     _one_line(e)
+
+
+def test_public_names_exist():
+    import sim.envs.grasps as grasps
+    import sim.envs.objects as objects
+    for mod in (objects, grasps):
+        for n in mod.__all__:
+            assert hasattr(mod, n), (mod.__name__, n)
+
+
+def test_deterministic_across_processes():
+    """Seeding must not depend on the interpreter (e.g. Python's salted hash())."""
+    import hashlib
+    import os
+    import subprocess
+    import sys
+    code = ("import hashlib; from sim.envs.objects import build_object; "
+            "print(hashlib.sha256(build_object('glue_gun_04', 3).mesh.vertices.tobytes()).hexdigest())")
+    env = dict(os.environ, PYTHONHASHSEED="12345")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    here = hashlib.sha256(build_object("glue_gun_04", 3).mesh.vertices.tobytes()).hexdigest()
+    assert out.stdout.strip() == here
