@@ -177,6 +177,7 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
         gt_t = ep.gt("t_us")
         gt_pose = ep.gt("cam_pose")
         gt_grasps = ep.gt("grasps_px")
+        gt_vis = ep.gt("led_visible").astype(bool)
         steps = ep.steps
         led_steps = {s.leds: s for s in steps if s.leds in ("good", "bad")}
         obj_steps = [s for s in steps if not s.leds]
@@ -201,14 +202,15 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             for name in ("good", "bad", "multi", "multi_good"):
                 out[f"grasps/{src}/{name}"] = []
         diag = {k: [] for k in ("t_us", "single_good", "single_bad", "single_good_raw", "single_bad_raw",
-                                "multi_quad", "multi_rect", "multi_quad_raw")}
+                                "multi_quad", "multi_rect", "multi_quad_raw", "visible_good", "visible_bad")}
         for si, s in enumerate(obj_steps):
             # 2) the 1 ms cycle grid of the object-only step and its synchronised LED times (eq. 1)
             t_cyc = np.arange(s.t_start_us, s.t_end_us, 1000, dtype=np.int64)
             gi = _nearest_rows(gt_t, t_cyc)
-            leds, leds_raw = {}, {}
+            leds, leds_raw, vis = {}, {}, {}
             for layout in ("good", "bad"):
                 t_led = sync_times(t_cyc, n_sync, win_sync, index[led_steps[layout].name], index[s.name], T_used)
+                vis[layout] = gt_vis[_nearest_rows(gt_t, t_led)]  # (C, 4) ground-truth visibility there
                 for dst, src in ((leds, smoothed), (leds_raw, tracked)):
                     tc, xy = src[layout]
                     dst[layout] = lookup_cycles(tc, xy, t_led)
@@ -239,6 +241,8 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             multi = {"tracked": parallelogram_to_rectangle(quad), "gt": parallelogram_to_rectangle(gt_grasps[gi])}
             # diagnostics per cycle
             diag["t_us"].append(t_cyc)
+            diag["visible_good"].append(vis["good"])
+            diag["visible_bad"].append(vis["bad"])
             diag["single_good"].append(corner_error_px(single["tracked"]["good"], single["gt"]["good"]))
             diag["single_bad"].append(corner_error_px(single["tracked"]["bad"], single["gt"]["bad"]))
             for layout in ("good", "bad"):
@@ -542,22 +546,35 @@ def annotation_errors(directory) -> dict:
     """Corner error (mean distance of the four corners, px) of the tracked annotations against ground truth.
 
     Per 1 ms cycle of the object-only steps, from the build caches: single good / bad
-    rectangles; multi-grasp quadrilaterals against /gt/grasps_px (smoothed as built,
-    and raw = no smoothing); multi-grasp rectangles.  Per frame, from dataset.h5:
+    rectangles (``_raw``: from unsmoothed tracks); multi-grasp quadrilaterals against
+    /gt/grasps_px (smoothed as built, and raw = no smoothing); multi-grasp rectangles;
+    ``*_visible``: only the cycles whose synchronised LED time has all four LEDs of the
+    layout (both layouts for multi) visible in the ground truth.  Per frame, from dataset.h5:
     the stored labels, by lighting.  Returns a JSON-able dict, per episode and pooled.
     """
     d = Path(directory)
     caches = sorted((d / "cache").glob("*.h5"))
     keys = ("single_good", "single_bad", "single_good_raw", "single_bad_raw", "multi_quad", "multi_quad_raw",
             "multi_rect")
-    pooled = {k: [] for k in keys}
+    pooled = {k: [] for k in keys + ("single_good_visible", "single_bad_visible", "multi_quad_visible")}
+    vis_share = {"good": [], "bad": []}
     per_ep = {}
     for c in caches:
         with h5py.File(c, "r") as f:
-            per_ep[str(f.attrs["episode_id"])] = {k: _stats(f[f"diag/{k}"][()]) for k in keys}
-            for k in keys:
-                pooled[k].append(f[f"diag/{k}"][()].ravel())
+            e = {k: f[f"diag/{k}"][()] for k in keys}
+            vg, vb = f["diag/visible_good"][()].all(axis=1), f["diag/visible_bad"][()].all(axis=1)
+            e["single_good_visible"] = np.where(vg, e["single_good"], np.nan)[vg]
+            e["single_bad_visible"] = e["single_bad"][vb]
+            e["multi_quad_visible"] = e["multi_quad"][vg & vb]
+            per_ep[str(f.attrs["episode_id"])] = {**{k: _stats(v) for k, v in e.items()},
+                                                  "gt_all_leds_visible": {"good": float(vg.mean()),
+                                                                          "bad": float(vb.mean())}}
+            for k, v in e.items():
+                pooled[k].append(np.ravel(v))
+            vis_share["good"].append(vg)
+            vis_share["bad"].append(vb)
     res = {"cycles": {k: _stats(np.concatenate(v)) if v else _stats(np.zeros(0)) for k, v in pooled.items()},
+           "gt_all_leds_visible": {k: float(np.concatenate(v).mean()) if v else 0.0 for k, v in vis_share.items()},
            "episodes": per_ep}
     path = d / "dataset.h5"
     if path.exists():

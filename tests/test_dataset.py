@@ -165,11 +165,11 @@ def test_frames_and_labels_consistent(built):
             for name in ("good", "bad", "multi"):
                 err = np.linalg.norm(f[f"grasps/tracked/{name}"][sel] - f[f"grasps/gt/{name}"][sel], axis=-1)
                 assert np.isfinite(err).mean() > 0.9 and np.nanmedian(err) < 2.0, (eid, name)
-        # a frame equals the encoding of its window, recomputed from the episode's events
+        # a frame equals the encoding of its window, recomputed from the episode's events of its step
         from evgrasp.io import EpisodeFile
         j = int(np.flatnonzero(ep_idx == 1)[7])
         with EpisodeFile(eps / f"{episodes[1]}.h5") as ep:
-            ev = ep.events(int(t0[j]), int(t1[j]))
+            ev = ep.events(STEPS[2].t_start_us, STEPS[2].t_end_us)
         np.testing.assert_array_equal(f["frames/merged"][j], merged(ev, int(t0[j]), int(t1[j]), 240, 180))
 
 
@@ -259,3 +259,18 @@ def test_validate_and_figures(built, tmp_path):
     assert [p.name for p in files] == ["annotations_good.png", "annotations_bad.png", "annotations_multi.png",
                                        "encodings_strip.png"]
     assert all(p.stat().st_size > 1000 for p in files)
+
+
+@pytest.mark.slow
+def test_annotation_error_on_generated_episodes(tmp_path):
+    """On twin episodes (data/episodes, when generated): tracked labels within the bound of
+    docs/validation_annotation.md wherever the ground truth sees all four LEDs."""
+    from pathlib import Path
+    eps = Path(__file__).resolve().parents[1] / "data" / "episodes"
+    if not list(eps.glob("*.h5")):
+        pytest.skip("no generated episodes in data/episodes (run `python generate.py`)")
+    build(eps, tmp_path / "ds", DatasetParams(), seed=0, progress=False)
+    res = ds.annotation_errors(tmp_path / "ds")
+    for key in ("single_good", "multi_quad"):
+        c = res["cycles"][key]
+        assert c["available"] > 0 and c["median_px"] < 2.0, (key, c)
