@@ -8,9 +8,8 @@ outside the window are ignored (except that the LIF neurons integrate
 ``LIFParams.history_us`` of events before ``t0_us``, without counting their
 firings: the paper's membrane potential carries over between windows), the
 input is never modified, and polarity is ignored (the paper counts ON and OFF
-alike).  Sorted input is sliced with
-``searchsorted``; unsorted input is accepted (its in-window events are sorted
-by time, stably, into a copy).
+alike).  Sorted input is sliced by binary search; unsorted input is accepted
+(its events are sorted by time, stably, into a copy first).
 
 - Frequency, eq. (2): ``σ(n) = 255·2·(1/(1+e^(−n)) − 0.5)`` with ``n`` the
   event count at the pixel.
@@ -26,7 +25,7 @@ integer arithmetic), so eq. (2) gives 0, 118, 194, 231, 246, 252, 254 for
 n = 0..6 and 255 for n >= 7.
 
 The per-event loops are numba kernels (``cache=True``), one pass per window
-over the window's events; :func:`encode_windows` encodes many windows of a
+over the window's events (plus LIF's history); :func:`encode_windows` encodes many windows of a
 long sorted stream in one call (the dataset builder's path).  Throughput:
 ``python -m evgrasp.bench.encode``.
 """
@@ -34,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import numba
 import numpy as np
@@ -95,10 +95,10 @@ class LIFParams:
     def __post_init__(self):
         for name in ("step", "threshold", "tau_us"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, numbers.Real) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LIFParams.{name} must be a finite positive number, got {v!r}")
         h = self.history_us
-        if not (isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 0):
+        if isinstance(h, bool) or not (isinstance(h, numbers.Integral) and h >= 0):
             raise ValueError(f"LIFParams.history_us must be a non-negative integer (µs; 0: no history), got {h!r}")
 
 
@@ -117,7 +117,7 @@ class EncodeParams:
     def __post_init__(self):
         for name in ("window_ms", "stride_ms"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and round(v * 1000) >= 1):
+            if isinstance(v, bool) or not (isinstance(v, numbers.Real) and math.isfinite(v) and round(v * 1000) >= 1):
                 raise ValueError(f"EncodeParams.{name} must be at least 0.001 ms (1 µs), got {v!r}")
         if not isinstance(self.lif, LIFParams):
             raise ValueError(f"EncodeParams.lif must be an evgrasp.encode.LIFParams, got {type(self.lif).__name__}")
