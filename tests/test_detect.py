@@ -132,8 +132,11 @@ def test_config_dict_round_trip():
 
 
 def _torchvision_vgg16_state(seed=0, bn=False):
-    """A randomly initialised state dict in torchvision's vgg16 layout (independent of our model)."""
+    """A state dict in torchvision's vgg16 layout (independent of our model); distinct values everywhere."""
     g = torch.Generator().manual_seed(seed)
+
+    def ramp(*shape):  # cheap distinct values (randn of the 100 M fc6 weights takes tens of seconds)
+        return torch.arange(math.prod(shape), dtype=torch.float32).reshape(shape) * 1e-7 + seed
     cfg = [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M"]
     state, i, c_in = {}, 0, 3
     for v in cfg:
@@ -148,13 +151,34 @@ def _torchvision_vgg16_state(seed=0, bn=False):
             state[f"features.{i}.running_var"] = torch.ones(v)
         i += 2
         c_in = v
-    state["classifier.0.weight"] = torch.randn(4096, 512 * 49, generator=g) * 0.001
+    state["classifier.0.weight"] = ramp(4096, 512 * 49)
     state["classifier.0.bias"] = torch.randn(4096, generator=g)
-    state["classifier.3.weight"] = torch.randn(4096, 4096, generator=g) * 0.001
+    state["classifier.3.weight"] = ramp(4096, 4096)
     state["classifier.3.bias"] = torch.randn(4096, generator=g)
     return state
 
 
+def test_vgg16_reducedfc_file_loads(tmp_path):
+    # ssd.pytorch's vgg16_reducedfc layout: "N.weight" for the 15 convolutions of its vgg list.
+    g = torch.Generator().manual_seed(0)
+    shapes = [(64, 3), (64, 64), (128, 64), (128, 128), (256, 128), (256, 256), (256, 256), (512, 256),
+              (512, 512), (512, 512), (512, 512), (512, 512), (512, 512)]
+    idx = [0, 2, 5, 7, 10, 12, 14, 17, 19, 21, 24, 26, 28]
+    state = {}
+    for i, (o, c) in zip(idx, shapes):
+        state[f"{i}.weight"] = torch.randn(o, c, 3, 3, generator=g)
+        state[f"{i}.bias"] = torch.randn(o, generator=g)
+    state["31.weight"], state["31.bias"] = torch.randn(1024, 512, 3, 3, generator=g), torch.randn(1024, generator=g)
+    state["33.weight"], state["33.bias"] = torch.randn(1024, 1024, 1, 1, generator=g), torch.randn(1024, generator=g)
+    torch.save(state, tmp_path / "vgg16_reducedfc.pth")
+    net = build_detector(PAPER, vgg_weights=tmp_path / "vgg16_reducedfc.pth")
+    convs = [m for m in net.vgg if isinstance(m, torch.nn.Conv2d)]
+    assert torch.equal(convs[7].weight, state["17.weight"]) and torch.equal(convs[14].bias, state["33.bias"])
+    with pytest.raises(ValueError):
+        load_vgg16_weights(build_detector(TINY), state)
+
+
+@pytest.mark.slow
 def test_vgg16_loader_maps_names(tmp_path):
     state = _torchvision_vgg16_state()
     path = tmp_path / "vgg16.pth"
@@ -235,3 +259,11 @@ def test_loss_rejects_bad_parameters():
         MultiBoxLoss(20, neg_pos_ratio=-1)
     with pytest.raises(ValueError):
         MultiBoxLoss(3)(torch.zeros(1, 2, 4), torch.zeros(1, 2, 4), torch.zeros(1, 2, 4), torch.zeros(1, 2).long())
+
+
+def test_public_api_names_exist():
+    import evgrasp.detect as d
+    for mod in [d, bu] + [__import__(f"evgrasp.detect.{m}", fromlist=["x"]) for m in
+                          ("data", "infer", "train", "evaluate", "model", "loss", "priors", "synthetic")]:
+        for name in mod.__all__:
+            assert hasattr(mod, name), f"{mod.__name__}.{name}"

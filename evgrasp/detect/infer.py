@@ -119,3 +119,39 @@ class GraspDetector:
                 height: int = 180) -> Detections:
         """One merged frame (H, W, 3) uint8, or an event array with its window -> Detections, best first."""
         return self.predict_batch(self._as_frame(frame, t0_us, t1_us, width, height)[None])[0]
+
+
+def main(argv=None):
+    """python -m evgrasp.detect.infer CHECKPOINT [--dataset DIR] [--threads 1] [-n 200]: time predict()."""
+    import argparse
+    import time
+
+    ap = argparse.ArgumentParser(description="Time GraspDetector.predict per frame (network + decoding + NMS).")
+    ap.add_argument("checkpoint", help="checkpoint or run folder")
+    ap.add_argument("--dataset", help="dataset folder to take frames from (default: random sparse frames)")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("-n", type=int, default=200)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    det = GraspDetector.from_checkpoint(a.checkpoint)
+    if a.dataset:
+        from .data import read_frames, read_info
+        n = read_info(a.dataset).n_frames
+        frames = read_frames(a.dataset, np.arange(min(n, 64)))
+    else:
+        rng = np.random.default_rng(0)
+        frames = (rng.random((16, 180, 240, 3)) < 0.05).astype(np.uint8) * 200
+    for f in frames[:5]:
+        det.predict(f)
+    ts = []
+    for i in range(a.n):
+        t = time.perf_counter()
+        det.predict(frames[i % len(frames)])
+        ts.append(time.perf_counter() - t)
+    ts = np.array(ts) * 1e3
+    print(f"{Path(a.checkpoint)}: input {det.config.input_hw}, width x{det.config.width_mult}, {a.threads} thread(s): "
+          f"mean {ts.mean():.1f} ms, median {np.median(ts):.1f} ms, p90 {np.percentile(ts, 90):.1f} ms per frame")
+
+
+if __name__ == "__main__":
+    main()

@@ -117,10 +117,11 @@ def write_synthetic_dataset(out_dir, config: SyntheticConfig = SyntheticConfig()
     perm = rng.permutation(n)
     operm = rng.permutation(c.n_objects)
     obj = np.asarray(obj)
+    k = c.k_folds
     splits = {"seed": seed,
-              "image_wise": {"k": c.k_folds, "folds": [sorted(perm[i::c.k_folds].tolist()) for i in range(c.k_folds)]},
-              "object_wise": {"k": c.k_folds, "folds": [sorted(np.flatnonzero(np.isin(obj, operm[i::c.k_folds])).tolist())
-                                                       for i in range(c.k_folds)]}}
+              "image_wise": {"k": k, "folds": [sorted(perm[i::k].tolist()) for i in range(k)]},
+              "object_wise": {"k": k, "folds": [sorted(np.flatnonzero(np.isin(obj, operm[i::k])).tolist())
+                                                for i in range(k)]}}
     (out / "splits.json").write_text(json.dumps(splits))
     return out
 

@@ -61,7 +61,7 @@ class TrainConfig:
 TRAIN_PRESETS = {
     "paper": TrainConfig(),
     # Two CPU cores, about an hour on a few thousand frames: BatchNorm lets a larger lr work from scratch.
-    "cpu": TrainConfig(epochs=30, batch_size=16, lr=0.02),
+    "cpu": TrainConfig(epochs=30, batch_size=16, lr=0.01),
 }
 
 
@@ -113,12 +113,12 @@ def _write_curves(history: list, run_dir: Path, png: bool = True):
 
 
 @torch.no_grad()
-def _eval_loss(net, loader, criterion, tc) -> float:
+def _eval_loss(net, loader, criterion, tc, priors, device) -> float:
     net.eval()
     tot, n = 0.0, 0
     for x, boxes, labels in loader:
-        loc_t, conf_t = match_batch(boxes, labels, net.priors, tc.match_threshold, net.config.variances)
-        loss, _, _ = criterion(*net(x), loc_t, conf_t)
+        loc_t, conf_t = match_batch(boxes, labels, priors, tc.match_threshold, net.config.variances)
+        loss, _, _ = criterion(*net(x.to(device)), loc_t.to(device), conf_t.to(device))
         tot += float(loss) * len(x)
         n += len(x)
     net.train()
@@ -127,7 +127,7 @@ def _eval_loss(net, loader, criterion, tc) -> float:
 
 def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split: str = "image_wise",
           fold: int = 0, seed: int = 0, resume: bool = False, vgg_weights=None, max_train_frames: int = 0,
-          progress: bool = True, log=print, plot_every: int = 1) -> list:
+          progress: bool = True, log=print, plot_every: int = 1, device: str = "cpu") -> list:
     """Train and return the history (list of per-epoch dicts).  See the module docstring."""
     from tqdm import tqdm
 
@@ -138,7 +138,8 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
     train_idx, test_idx = split_indices(dataset_dir, split, fold)
     if max_train_frames:
         train_idx = np.sort(rng.choice(train_idx, min(max_train_frames, len(train_idx)), replace=False))
-    net = build_detector(detector, vgg_weights=vgg_weights)
+    net = build_detector(detector, vgg_weights=vgg_weights).to(device)
+    priors = net.priors.cpu()
     criterion = MultiBoxLoss(detector.num_classes, tc.neg_pos_ratio, tc.alpha)
     opt = torch.optim.SGD(net.parameters(), lr=tc.lr, momentum=tc.momentum, weight_decay=tc.weight_decay)
     aug_rng = np.random.default_rng(rng.integers(2**63)) if tc.augment else None
@@ -179,8 +180,8 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
             step = epoch * steps_per_epoch + it
             for g in opt.param_groups:
                 g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr)
-            loc_t, conf_t = match_batch(boxes, labels, net.priors, tc.match_threshold, detector.variances)
-            loss, lc, lr_ = criterion(*net(x), loc_t, conf_t)
+            loc_t, conf_t = match_batch(boxes, labels, priors, tc.match_threshold, detector.variances)
+            loss, lc, lr_ = criterion(*net(x.to(device)), loc_t.to(device), conf_t.to(device))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tc.clip_grad_norm > 0:
@@ -192,9 +193,10 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
         row = {"epoch": epoch + 1, "loss": sums[0] / n_img, "loss_c": sums[1] / n_img, "loss_r": sums[2] / n_img,
                "lr": opt.param_groups[0]["lr"], "seconds": time.time() - t0}
         if mon_loader is not None:
-            row["test_loss"] = _eval_loss(net, mon_loader, criterion, tc)
+            row["test_loss"] = _eval_loss(net, mon_loader, criterion, tc, priors, device)
         history.append(row)
-        _save_atomic({"model": net.state_dict(), "optimizer": opt.state_dict(), "config": detector.to_dict(),
+        _save_atomic({"model": {k: v.cpu() for k, v in net.state_dict().items()}, "optimizer": opt.state_dict(),
+                      "config": detector.to_dict(),
                       "epoch": epoch + 1, "history": history, "torch_generator": gen.get_state(),
                       "torch_rng": torch.get_rng_state(),
                       "aug_rng": aug_rng.bit_generator.state if aug_rng is not None else None, **meta}, ckpt_path)
@@ -205,6 +207,10 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
             log(f"stopping after epoch {epoch + 1}: time limit {tc.max_minutes} min reached")
             break
     return history
+
+
+def _log(msg: str):
+    print(msg, flush=True)
 
 
 def main(argv=None):
@@ -224,6 +230,7 @@ def main(argv=None):
     ap.add_argument("--vgg-weights", help="ImageNet VGG16 state dict (torchvision or ssd.pytorch layout)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
+    ap.add_argument("--device", default="cpu", help="torch device, e.g. cuda for the paper config")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
@@ -236,7 +243,7 @@ def main(argv=None):
         over["augment"] = False
     tc = dataclasses.replace(tc, **over)
     train(a.dataset, a.out, PRESETS[a.config], tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
-          a.max_train_frames, progress=not a.no_progress)
+          a.max_train_frames, progress=not a.no_progress, log=_log, device=a.device)
 
 
 if __name__ == "__main__":
