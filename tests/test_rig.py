@@ -303,3 +303,17 @@ def test_widen_grasps_moves_grasping_edges_apart():
 
 def test_config_duration_matches_rig(rig):
     assert rig.config.duration_us == rig.duration_us
+
+
+def test_led_layout_is_the_best_seen_and_matches_ground_truth(rig):
+    """The chosen grasps are among the best-seen of their class, and their visibility score
+    (rays without LED geoms, one period) agrees with led_visible over the step."""
+    score = rig.grasp_visibility
+    for which, good in (("good", True), ("bad", False)):
+        i = rig.grasp_index[which]
+        assert rig.grasps_good[i] == good
+        assert score[i] >= score[rig.grasps_good == good].max() - 0.1 - 1e-12
+        step = next(s for s in rig.steps if s.leds == which)
+        t = np.arange(step.t_start_us, step.t_end_us, 5000)
+        seen = rig.ground_truth(t)["led_visible"].mean()
+        assert abs(seen - score[i]) < 0.1

@@ -236,13 +236,10 @@ class GraspRig:
         if len(gi) == 0 or len(bi) == 0:
             raise ValueError(f"object {cfg.object_name!r} has no {'good' if len(gi) == 0 else 'bad'} grasp "
                              "candidate; choose another object")
-        # LEDs lie on the table: prefer rectangles whose corners all clear the object's footprint.
-        clear = _corners_clear(self.object, self.grasps_world - self.object_pos0, cfg.led_radius_m)
-        pick = lambda idx: int(rng_choice.choice(idx[clear[idx]] if clear[idx].any() else idx))  # noqa: E731
-        self.grasp_index = {"good": pick(gi), "bad": pick(bi)}
-        lift = np.array([0.0, 0.0, cfg.led_height_m])
-        # LED positions: centre of each LED's top face, above the chosen grasp's corners.
-        self.led_world = {k: self.grasps_world[i] + lift for k, i in self.grasp_index.items()}
+        self._choice = (rng_choice, gi, bi)
+        # LED top-face centres per candidate: above each rectangle corner.
+        self._led_candidates = self.grasps_world + np.array([0.0, 0.0, cfg.led_height_m])
+        self.led_world = {"good": self._led_candidates[gi[0]], "bad": self._led_candidates[bi[0]]}  # placeholder
 
         # --- LEDs
         self.led_periods_us = np.array(cfg.led_periods_us, dtype=np.int64)
@@ -261,6 +258,7 @@ class GraspRig:
         # --- model
         self._build_model()
         self._simulate()
+        self._place_leds()
         self._renderer = None
 
     # ------------------------------------------------------------------ building
@@ -360,6 +358,40 @@ class GraspRig:
         z = qpos[:, self.obj_qadr + 2]
         if z.min() < -0.01 or np.abs(qpos[-1, self.obj_qadr:self.obj_qadr + 2]).max() > 0.05:
             raise RuntimeError(f"object {self.config.object_name!r} did not stay on the table")
+
+    def _place_leds(self, n_times: int = 40, slack: float = 0.1):
+        """Choose the good and the bad grasp whose LEDs the camera sees best, and put the LEDs there.
+
+        Score of a candidate: the fraction of (corner, time) pairs, over one motion period, where
+        the corner's LED point is inside the image and not hidden (a ray from the optical centre
+        reaches it before any scene geom).  The choice is drawn from the seed among candidates
+        within `slack` of the best score of their class.  LEDs have no physics, so they are
+        placed after the simulation.
+        """
+        rng, gi, bi = self._choice
+        pts = self._led_candidates.reshape(-1, 3) - [0.0, 0.0, 1e-4]
+        W, H, K = self.camera.width, self.camera.height, self.camera.K
+        group = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)
+        seen = np.zeros(len(pts))
+        gid = np.zeros(1, dtype=np.int32)
+        times = np.arange(n_times) * (self.motion_period_us // n_times)
+        for t in times:
+            self._set_time(int(t))
+            P = self._cam_pose()
+            uv, z = project(pts, P, K)
+            inside = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= H - 0.5)
+            for j in np.flatnonzero(inside):
+                x = mujoco.mj_ray(self.model, self.data, P[:3, 3], pts[j] - P[:3, 3], group, 1, self.cam_body, gid)
+                seen[j] += x < 0 or x >= 1.0 - 1e-9
+        self.grasp_visibility = (seen / n_times).reshape(-1, 4).mean(axis=1)  # (G,)
+        score = self.grasp_visibility
+        pick = lambda idx: int(rng.choice(idx[score[idx] >= score[idx].max() - slack]))  # noqa: E731
+        self.grasp_index = {"good": pick(gi), "bad": pick(bi)}
+        self.led_world = {k: self._led_candidates[i] for k, i in self.grasp_index.items()}
+        half_h = self.config.led_height_m / 2
+        for which, g in self.led_geom.items():
+            self.model.geom_pos[g, :2] = self.led_world[which][:, :2]
+            self.model.geom_pos[g, 2] = half_h
 
     # ------------------------------------------------------------------ motion
     def desired_camera_pose(self, t_s) -> np.ndarray:
@@ -635,15 +667,5 @@ def widen_grasps(corners: np.ndarray, clearance_m: float) -> np.ndarray:
     c[..., :2, :] -= clearance_m * d[..., None, :]
     c[..., 2:, :] += clearance_m * d[..., None, :]
     return c
-
-
-def _corners_clear(obj, corners: np.ndarray, radius_m: float) -> np.ndarray:
-    """(G,) bool: every corner (G, 4, 3), object frame, lies outside the object's footprint
-    (convex hull of the mesh seen from above) by more than radius_m."""
-    import shapely
-
-    hull = shapely.MultiPoint(np.asarray(obj.mesh.vertices)[:, :2]).convex_hull
-    pts = shapely.points(corners[..., :2].reshape(-1, 2))
-    return (shapely.distance(hull, pts) > radius_m).reshape(corners.shape[:-2] + (4,)).all(axis=-1)
 
 
