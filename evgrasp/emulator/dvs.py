@@ -6,11 +6,16 @@ import numbers
 
 import numpy as np
 
-from evgrasp.emulator.kernels import TWO_PI, pass_a_filter, pass_a_plain, pass_b
+from evgrasp.emulator.kernels import TWO_PI, bad_bits_max, finish_events, pass_a_filter, pass_a_plain, pass_b
 from evgrasp.emulator.params import DVSParams
 from evgrasp.events import EVENT_DTYPE, empty_events
 
 __all__ = ["DVSEmulator"]
+
+# unsigned view, bit pattern of +inf, bit pattern of -0.0 (float32, float64)
+_BITS = {4: (np.uint32, np.uint32(0x7F800000), np.uint32(0x80000000)),
+         8: (np.uint64, np.uint64(0x7FF0000000000000), np.uint64(0x8000000000000000))}
+_NO_SHOT = (np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.uint8))
 
 
 class DVSEmulator:
@@ -79,7 +84,9 @@ class DVSEmulator:
         self._hi = np.zeros(n)  # ref + c_on (-BLIND while held in reset)
         self._lo = np.zeros(n)  # ref - c_off (+BLIND while held in reset)
         self._t_rel = np.full(n, -np.inf)  # release time of the reset, us since the first sample
-        self._flag = np.zeros(n, np.uint8)
+        self._flag_pad = np.zeros(-(-n // 8) * 8, np.uint8)  # padded: read 8 flags at a time
+        self._flag = self._flag_pad[:n]
+        self._flag64 = self._flag_pad.view(np.uint64)
         self._t0_us = None  # time origin (first sample)
         self._t_last_us = None
         self._cap = 4096
@@ -110,8 +117,8 @@ class DVSEmulator:
             raise ValueError(f"{what} must be a numpy array of shape (H, W) = ({self.height}, {self.width}), got {shape}")
         if frame.dtype.kind != "f":
             raise ValueError(f"{what} must be a float array, got dtype {frame.dtype}; use frame.astype(np.float32)")
-        if frame.dtype.itemsize < 4:
-            frame = frame.astype(np.float32)
+        if frame.dtype != np.float32 and frame.dtype != np.float64:  # float16, longdouble, byte-swapped
+            frame = frame.astype(np.float32 if frame.dtype.itemsize <= 4 else np.float64)
         return frame
 
     def feed(self, t_us: int, frame: np.ndarray) -> np.ndarray:
@@ -119,12 +126,14 @@ class DVSEmulator:
         full brightness).  Returns the events in (previous sample, t_us], EVENT_DTYPE sorted by t."""
         t_us = self._check_time(t_us)
         frame = self._check_frame(frame, "frame")
-        lo, hi = float(frame.min()), float(frame.max())
-        if not (lo >= 0.0 and hi < math.inf):
+        flat = np.ascontiguousarray(frame).reshape(-1)
+        ubits, inf_bits, neg_zero = _BITS[flat.dtype.itemsize]
+        if bad_bits_max(flat.view(ubits), neg_zero) >= inf_bits:
             raise ValueError(
-                f"frame intensities must be finite and >= 0 (got min {lo}, max {hi}); clip or fix the render"
+                f"frame intensities must be finite and >= 0 (got min {np.min(flat)}, max {np.max(flat)}); "
+                "clip or fix the render"
             )
-        j = frame.reshape(-1) + frame.dtype.type(self.params.eps)
+        j = flat + flat.dtype.type(self.params.eps)
         return self._advance(t_us, np.log(j), j)
 
     def feed_log(self, t_us: int, log_frame: np.ndarray) -> np.ndarray:
@@ -162,19 +171,15 @@ class DVSEmulator:
             # thinning: candidates at the darkest rate, kept with probability rate(I) / max rate
             r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
             m = self._noise.poisson(r_max * n_pix * dt * 1e-6)
-            pix = self._noise.integers(0, n_pix, m)
-            ts = t0 + self._noise.random(m) * dt
-            keep = self._noise.random(m)
-            pol = (self._noise.random(m) < 0.5).astype(np.uint8)
+            r = self._noise.random((4, m))
+            pix = np.minimum((r[0] * n_pix).astype(np.int64), n_pix - 1)
             jm = 0.5 * (self._j[pix] + j[pix])
-            ok = keep * r_max < p.shot_rate_hz * np.sqrt(p.i_ref / jm)
-            pix, ts, pol = pix[ok], ts[ok], pol[ok]
+            ok = r[1] * r_max < p.shot_rate_hz * np.sqrt(p.i_ref / jm)
+            pix, ts, pol = pix[ok], t0 + r[2][ok] * dt, (r[3][ok] < 0.5).astype(np.uint8)
             order = np.lexsort((ts, pix))
-            shot_pix, shot_t, shot_p = pix[order].astype(np.int64), ts[order], pol[order]
+            shot_pix, shot_t, shot_p = pix[order], ts[order], pol[order]
         else:
-            shot_pix = np.zeros(0, np.int64)
-            shot_t = np.zeros(0, np.float64)
-            shot_p = np.zeros(0, np.uint8)
+            shot_pix, shot_t, shot_p = _NO_SHOT
         k_max = TWO_PI * p.cutoff_hz * 1e-6
         filt = k_max > 0
         if filt and dt == 0:
@@ -192,9 +197,8 @@ class DVSEmulator:
             pass_a_plain(u, self._u, self._drift, self._hi, self._lo, flag, t0, t1)
         if len(shot_pix):
             flag[shot_pix] = 1
-        idx = np.flatnonzero(flag)
         et, ei, ep = pass_b(
-            idx, u, j, self._u, self._j, y0, t0, t1, self._ref, self._c_on, self._c_off, self._drift,
+            self._flag_pad, self._flag64, u, j, self._u, self._j, y0, t0, t1, self._ref, self._c_on, self._c_off, self._drift,
             self._t_rel, self._hi, self._lo, k_max, p.i_ref, float(p.refractory_us),
             shot_pix, shot_t, shot_p, self._cap,
         )
@@ -210,10 +214,5 @@ class DVSEmulator:
             return empty_events()
         self._cap = max(self._cap, int(1.25 * n))
         ev = np.empty(n, dtype=EVENT_DTYPE)
-        ev["t"] = np.floor(et + 0.5).astype(np.int64) + self._t0_us
-        ev["x"] = ei % self.width
-        ev["y"] = ei // self.width
-        ev["p"] = ep
-        if n > 1:
-            ev = ev[np.argsort(ev["t"], kind="stable")]
+        finish_events(et, ei, ep, self._t0_us, self.width, ev["t"], ev["x"], ev["y"], ev["p"])
         return ev

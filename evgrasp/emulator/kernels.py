@@ -97,6 +97,18 @@ def _exp_neg(x):
     return p
 
 
+@njit(cache=True)
+def bad_bits_max(bits, neg_zero):
+    """Largest bit pattern of a float frame viewed as unsigned ints, -0.0 counted as 0: it is
+    >= the pattern of +inf exactly when some value is negative, infinite or NaN (one pass)."""
+    m = bits.dtype.type(0)
+    for i in range(bits.shape[0]):
+        b = bits[i]
+        b = b if b != neg_zero else bits.dtype.type(0)
+        m = max(m, b)
+    return m
+
+
 @njit(cache=True, fastmath=True, error_model="numpy")
 def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, inv_iref):
     """Vectorised pass, low-pass on, t1 > t0: y1 = exact photoreceptor output at t1; flag = the pixel
@@ -121,8 +133,15 @@ def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, in
         g1 = s + d - k * B * a
         h = hi[i]
         l = lo[i]
+        # an extremum inside (w' changes sign): w is convex (B > 0) or concave (B < 0), so the
+        # tangents at the two ends meet beyond the extremum value: a bound without a log
+        ext = np.uint8(g0 > 0.0) ^ np.uint8(g1 > 0.0)
+        den = g0 - g1
+        den = den if den != 0.0 else 1.0
+        wx = w0 + g0 * (w1 - w0 - g1 * dt) / den
+        beyond = np.uint8(wx <= l) if B > 0.0 else np.uint8(wx >= h)
         flag[i] = (np.uint8(w0 >= h) | np.uint8(w1 >= h) | np.uint8(w0 <= l) | np.uint8(w1 <= l)
-                   | (np.uint8(g0 > 0.0) ^ np.uint8(g1 > 0.0)))
+                   | (ext & beyond))
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
@@ -138,20 +157,24 @@ def pass_a_plain(u1, u0, drift, hi, lo, flag, t0, t1):
 
 
 @njit(cache=True)
-def pass_b(idx, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
+def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
            ref, c_on, c_off, drift, t_rel, hi_thr, lo_thr,
            k_max, i_ref, refr,
            shot_pix, shot_t, shot_p, cap):
-    """Events of the flagged pixels idx (ascending) from t0 to t1 (us, relative).
+    """Events of the flagged pixels from t0 to t1 (us, relative).
+
+    flag: (N padded to a multiple of 8,) uint8, nonzero where pass A flagged the pixel (and at
+    every shot-noise pixel); flag64: the same memory as uint64, to skip 8 quiet pixels at once.
 
     u1_arr, j1_arr: (N,) new log(I + eps) and I + eps; u_st, j_st, y_st: the values at t0.
     Updated in place: ref (reference R), t_rel (release time of the reset, us) and the
     thresholds hi_thr = R + c_on, lo_thr = R - c_off that pass A tests (-BLIND / +BLIND while the
     pixel is held in reset, so that its release is processed).
     k_max: 2 pi cutoff in rad/us (0 disables the low-pass).  refr: refractory, us.
-    shot_pix, shot_t, shot_p: shot-noise candidates sorted by pixel then time (all in idx).
+    shot_pix, shot_t, shot_p: shot-noise candidates sorted by pixel then time (all flagged).
     Returns events (t float us relative, flat pixel index, p).
     """
+    n_pix = u1_arr.shape[0]
     dt = t1 - t0
     filt = k_max > 0.0
     buf_t = np.empty(cap, np.float64)
@@ -160,162 +183,184 @@ def pass_b(idx, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
     n = 0
     sp = 0
     n_shot = shot_pix.shape[0]
-    for q in range(idx.shape[0]):
-        i = idx[q]
-        u0 = np.float64(u_st[i])
-        u1 = np.float64(u1_arr[i])
-        j1 = np.float64(j1_arr[i])
-        y0 = y_st[i]
-        d = drift[i]
-        R = ref[i]
-        tr = t_rel[i]
-        has_shot = sp < n_shot and shot_pix[sp] == i
-        # --- the interval's signal, exact ---
-        if dt > 0.0:
-            s = (u1 - u0) / dt
-            if filt:
-                jm = 0.5 * (np.float64(j_st[i]) + j1)
-                k = k_max * min(1.0, jm / i_ref)
-                a = math.exp(-k * dt)
-                B = y0 - u0 + s / k
-                y1 = u1 - s / k + B * a
-            else:
-                k = 1.0
-                a = 0.0
-                B = 0.0
-                y1 = u1
-        else:
-            s = 0.0
-            k = 1.0
-            a = 1.0
-            B = 0.0
-            y1 = y0 if filt else u1
-        if tr > t1 and not has_shot:
-            continue  # blind the whole interval
-        w0 = y0 + d * t0
-        w1 = y1 + d * t1
-        hi = max(w0, w1)
-        lo = min(w0, w1)
-        tm = -1.0  # extremum (tau), -1 if none inside
-        if filt and dt > 0.0:
-            g0 = s + d - k * B
-            g1 = s + d - k * B * a
-            if (g0 > 0.0) != (g1 > 0.0) and B != 0.0:
-                q = (s + d) / (k * B)
-                if q > 0.0:
-                    tmc = -math.log(q) / k
-                    if 0.0 < tmc < dt:
-                        tm = tmc
-                        wm = _w(tm, u0, s, k, B, filt, d, t0)
-                        hi = max(hi, wm)
-                        lo = min(lo, wm)
-        if tr <= t0 and not has_shot and hi < R + c_on[i] and lo > R - c_off[i]:
-            continue  # no event after all
-        # --- slow path: events in time order ---
-        con = c_on[i]
-        coff = c_off[i]
-        if dt == 0.0:
-            # a step: every crossing at t0 (no low-pass), or nothing (low-pass)
-            while sp < n_shot and shot_pix[sp] == i:
-                sp += 1  # no time passes: no shot noise
-            if tr > t0 or filt:
+    for q in range(flag64.shape[0]):
+        if flag64[q] == 0:
+            continue
+        for b in range(8):
+            i = 8 * q + b
+            if i >= n_pix or flag[i] == 0:
                 continue
+            u0 = np.float64(u_st[i])
+            u1 = np.float64(u1_arr[i])
+            j1 = np.float64(j1_arr[i])
+            y0 = y_st[i]
+            d = drift[i]
+            R = ref[i]
+            tr = t_rel[i]
+            has_shot = sp < n_shot and shot_pix[sp] == i
+            # --- the interval's signal, exact ---
+            if dt > 0.0:
+                s = (u1 - u0) / dt
+                if filt:
+                    jm = 0.5 * (np.float64(j_st[i]) + j1)
+                    k = k_max * min(1.0, jm / i_ref)
+                    a = math.exp(-k * dt)
+                    B = y0 - u0 + s / k
+                    y1 = u1 - s / k + B * a
+                else:
+                    k = 1.0
+                    a = 0.0
+                    B = 0.0
+                    y1 = u1
+            else:
+                s = 0.0
+                k = 1.0
+                a = 1.0
+                B = 0.0
+                y1 = y0 if filt else u1
+            if tr > t1 and not has_shot:
+                continue  # blind the whole interval
+            w0 = y0 + d * t0
+            w1 = y1 + d * t1
+            hi = max(w0, w1)
+            lo = min(w0, w1)
+            tm = -1.0  # extremum (tau), -1 if none inside
+            if filt and dt > 0.0:
+                g0 = s + d - k * B
+                g1 = s + d - k * B * a
+                if (g0 > 0.0) != (g1 > 0.0) and B != 0.0:
+                    qr = (s + d) / (k * B)
+                    if qr > 0.0:
+                        tmc = -math.log(qr) / k
+                        if 0.0 < tmc < dt:
+                            tm = tmc
+                            wm = _w(tm, u0, s, k, B, filt, d, t0)
+                            hi = max(hi, wm)
+                            lo = min(lo, wm)
+            if tr <= t0 and not has_shot and hi < R + c_on[i] and lo > R - c_off[i]:
+                continue  # no event after all
+            # --- slow path: events in time order ---
+            con = c_on[i]
+            coff = c_off[i]
+            if dt == 0.0:
+                # a step: every crossing at t0 (no low-pass), or nothing (low-pass)
+                while sp < n_shot and shot_pix[sp] == i:
+                    sp += 1  # no time passes: no shot noise
+                if tr > t0 or filt:
+                    continue
+                while True:
+                    if w1 >= R + con:
+                        buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0, i, 1)
+                        R += con
+                    elif w1 <= R - coff:
+                        buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0, i, 0)
+                        R -= coff
+                    else:
+                        break
+                    if refr > 0.0:
+                        t_rel[i] = t0 + refr
+                        break
+                ref[i] = R
+                _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr)
+                continue
+            ta = 0.0  # current time, tau from t0
+            if tr > t0:
+                if tr <= t1:
+                    ta = tr - t0
+                    R = _w(ta, u0, s, k, B, filt, d, t0)
+                else:
+                    ta = dt + 1.0  # blind through the interval
             while True:
-                if w1 >= R + con:
-                    buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0, i, 1)
-                    R += con
-                elif w1 <= R - coff:
-                    buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0, i, 0)
-                    R -= coff
+                if ta > dt:
+                    break
+                # next signal crossing in (ta, dt]
+                tc = -1.0
+                pol = 0
+                target = 0.0
+                p_lo = ta
+                for piece in range(2):
+                    if tm > 0.0:
+                        pa = 0.0 if piece == 0 else tm
+                        pb = tm if piece == 0 else dt
+                    else:
+                        if piece == 1:
+                            break
+                        pa = 0.0
+                        pb = dt
+                    if pb <= p_lo:
+                        continue
+                    pa = max(pa, p_lo)
+                    wa = _w(pa, u0, s, k, B, filt, d, t0)
+                    wb = _w(pb, u0, s, k, B, filt, d, t0)
+                    if wb > wa:
+                        target = R + con
+                        if wb >= target:
+                            tc = _solve(pa, pb, target, True, u0, s, k, B, filt, d, t0)
+                            pol = 1
+                            break
+                    elif wb < wa:
+                        target = R - coff
+                        if wb <= target:
+                            tc = _solve(pa, pb, target, False, u0, s, k, B, filt, d, t0)
+                            pol = 0
+                            break
+                # next shot-noise candidate of this pixel
+                ts = -1.0
+                while sp < n_shot and shot_pix[sp] == i:
+                    ts = shot_t[sp] - t0
+                    if ts < ta:
+                        sp += 1  # blind (refractory): dropped
+                        ts = -1.0
+                        continue
+                    break
+                if ts >= 0.0 and (tc < 0.0 or ts <= tc):
+                    pol = shot_p[sp]
+                    sp += 1
+                    buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + ts, i, pol)
+                    te = ts
+                    if refr <= 0.0:
+                        # the pixel resets to the (noise-free) signal
+                        R = _w(te, u0, s, k, B, filt, d, t0)
+                        ta = te
+                        continue
+                elif tc >= 0.0:
+                    buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + tc, i, pol)
+                    te = tc
+                    if refr <= 0.0:
+                        R = target
+                        ta = te
+                        continue
                 else:
                     break
-                if refr > 0.0:
-                    t_rel[i] = t0 + refr
+                # refractory: blind until te + refr, then memorise the signal
+                trel_new = t0 + te + refr
+                t_rel[i] = trel_new
+                if trel_new > t1:
                     break
+                ta = te + refr
+                R = _w(ta, u0, s, k, B, filt, d, t0)
+            while sp < n_shot and shot_pix[sp] == i:
+                sp += 1
             ref[i] = R
             _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr)
-            continue
-        ta = 0.0  # current time, tau from t0
-        if tr > t0:
-            if tr <= t1:
-                ta = tr - t0
-                R = _w(ta, u0, s, k, B, filt, d, t0)
-            else:
-                ta = dt + 1.0  # blind through the interval
-        while True:
-            if ta > dt:
-                break
-            # next signal crossing in (ta, dt]
-            tc = -1.0
-            pol = 0
-            target = 0.0
-            p_lo = ta
-            for piece in range(2):
-                if tm > 0.0:
-                    pa = 0.0 if piece == 0 else tm
-                    pb = tm if piece == 0 else dt
-                else:
-                    if piece == 1:
-                        break
-                    pa = 0.0
-                    pb = dt
-                if pb <= p_lo:
-                    continue
-                pa = max(pa, p_lo)
-                wa = _w(pa, u0, s, k, B, filt, d, t0)
-                wb = _w(pb, u0, s, k, B, filt, d, t0)
-                if wb > wa:
-                    target = R + con
-                    if wb >= target:
-                        tc = _solve(pa, pb, target, True, u0, s, k, B, filt, d, t0)
-                        pol = 1
-                        break
-                elif wb < wa:
-                    target = R - coff
-                    if wb <= target:
-                        tc = _solve(pa, pb, target, False, u0, s, k, B, filt, d, t0)
-                        pol = 0
-                        break
-            # next shot-noise candidate of this pixel
-            ts = -1.0
-            while sp < n_shot and shot_pix[sp] == i:
-                ts = shot_t[sp] - t0
-                if ts < ta:
-                    sp += 1  # blind (refractory): dropped
-                    ts = -1.0
-                    continue
-                break
-            if ts >= 0.0 and (tc < 0.0 or ts <= tc):
-                pol = shot_p[sp]
-                sp += 1
-                buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + ts, i, pol)
-                te = ts
-                if refr <= 0.0:
-                    # the pixel resets to the (noise-free) signal
-                    R = _w(te, u0, s, k, B, filt, d, t0)
-                    ta = te
-                    continue
-            elif tc >= 0.0:
-                buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + tc, i, pol)
-                te = tc
-                if refr <= 0.0:
-                    R = target
-                    ta = te
-                    continue
-            else:
-                break
-            # refractory: blind until te + refr, then memorise the signal
-            trel_new = t0 + te + refr
-            t_rel[i] = trel_new
-            if trel_new > t1:
-                break
-            ta = te + refr
-            R = _w(ta, u0, s, k, B, filt, d, t0)
-        while sp < n_shot and shot_pix[sp] == i:
-            sp += 1
-        ref[i] = R
-        _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr)
     return buf_t[:n], buf_i[:n], buf_p[:n]
+
+
+@njit(cache=True)
+def finish_events(et, ei, ep, t0_us, width, t_out, x_out, y_out, p_out):
+    """Events (t float us relative, flat index, p) -> the fields of an EVENT_DTYPE array, sorted by t
+    (stable: ties keep pixel order); t rounded to the nearest us."""
+    n = et.shape[0]
+    ti = np.empty(n, np.int64)
+    for k in range(n):
+        ti[k] = np.int64(math.floor(et[k] + 0.5)) + t0_us
+    order = np.argsort(ti, kind="mergesort")
+    for k in range(n):
+        o = order[k]
+        t_out[k] = ti[o]
+        x_out[k] = ei[o] % width
+        y_out[k] = ei[o] // width
+        p_out[k] = ep[o]
 
 
 @njit(cache=True)
