@@ -22,7 +22,7 @@ from evgrasp.emulator import DVSEmulator, DVSParams
 from evgrasp.events import concat_events
 from evgrasp.io import EpisodeWriter
 
-__all__ = ["SamplingParams", "episode_seed", "switch_times", "record_episode"]
+__all__ = ["SamplingParams", "episode_seed", "switch_times", "stream_events", "record_episode"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +162,36 @@ class _Recorder:
             self.feed(tf, fr, out)
 
 
+def stream_events(rig, *, seed: int, dvs: DVSParams | None = None, sampling: SamplingParams | None = None,
+                  t0_us: int = 0, t1_us: int | None = None, stats: dict | None = None):
+    """Yield the episode's events over [t0_us, t1_us] in time-ordered chunks of ``sampling.flush_ms``.
+
+    stats: optional dict filled with render/emulation counts and timings.
+    """
+    dvs = dvs or DVSParams()
+    sampling = sampling or SamplingParams()
+    cam = rig.camera
+    rec = _Recorder(rig, DVSEmulator(cam.width, cam.height, dvs, seed=seed), sampling, eps=dvs.eps,
+                    c_min=min(dvs.c_pos, dvs.c_neg))
+    t1_us = int(rig.duration_us if t1_us is None else t1_us)
+    t_prev = int(t0_us)
+    prev = rec.sample(t_prev)
+    rec.feed(t_prev, rec.frame(prev[0], prev, rig.led_state(t_prev)), [])  # sets the reference levels
+    pending: list = []
+    next_flush = t_prev + sampling.flush_ms * 1000
+    while t_prev < t1_us:
+        t_next = min(t_prev + sampling.max_dt_us, t1_us)
+        cur = rec.sample(t_next)
+        rec.interval(t_prev, prev, t_next, cur, pending)
+        if t_next >= next_flush or t_next >= t1_us:
+            yield t_next, concat_events(pending)
+            pending = []
+            next_flush += sampling.flush_ms * 1000
+        t_prev, prev = t_next, cur
+    if stats is not None:
+        stats.update({"renders": rec.renders, "feeds": rec.feeds, **rec.timing})
+
+
 def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampling: SamplingParams | None = None,
                    attrs: dict | None = None, overwrite: bool = False, progress=None) -> dict:
     """Render, emulate and write one episode to ``path``.  Returns statistics (events, timings).
@@ -171,8 +201,6 @@ def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampli
     dvs = dvs or DVSParams()
     sampling = sampling or SamplingParams()
     cam = rig.camera
-    emu = DVSEmulator(cam.width, cam.height, dvs, seed=seed)
-    rec = _Recorder(rig, emu, sampling, eps=dvs.eps, c_min=min(dvs.c_pos, dvs.c_neg))
     duration = int(rig.duration_us)
     meta = {
         "config": {"rig": rig.config_dict(), "dvs": dataclasses.asdict(dvs), "sampling": dataclasses.asdict(sampling)},
@@ -182,31 +210,16 @@ def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampli
         **(attrs or {}),
     }
     wall0 = time.perf_counter()
+    stats: dict = {}
     with EpisodeWriter(path, width=cam.width, height=cam.height, K=cam.K, attrs=meta, overwrite=overwrite) as w:
-        t_prev = 0
-        prev = rec.sample(0)
-        rec.feed(0, rec.frame(prev[0], prev, rig.led_state(0)), [])  # sets the reference levels
-        pending: list = []
-        next_flush = sampling.flush_ms * 1000
-        while t_prev < duration:
-            t_next = min(t_prev + sampling.max_dt_us, duration)
-            cur = rec.sample(t_next)
-            chunk: list = []
-            rec.interval(t_prev, prev, t_next, cur, chunk)
-            pending.extend(chunk)
-            if t_next >= next_flush or t_next >= duration:
-                ev = concat_events(pending)
-                w.add_events(ev)
-                pending = []
-                next_flush += sampling.flush_ms * 1000
-                if progress is not None:
-                    progress(t_next / 1000.0, len(ev))
-            t_prev, prev = t_next, cur
+        for t_done, ev in stream_events(rig, seed=seed, dvs=dvs, sampling=sampling, stats=stats):
+            w.add_events(ev)
+            if progress is not None:
+                progress(t_done / 1000.0, len(ev))
         t = time.perf_counter()
         t_gt = np.arange(0, duration, 1000, dtype=np.int64)
-        gt = rig.ground_truth(t_gt)
         w.set_steps(rig.steps)
-        w.set_group("gt", {"t_us": t_gt, **gt})
+        w.set_group("gt", {"t_us": t_gt, **rig.ground_truth(t_gt)})
         w.set_group("scene", {
             "led_world/good": rig.led_world["good"], "led_world/bad": rig.led_world["bad"],
             "led_period_us": np.asarray(rig.led_periods_us, dtype=np.int64),
@@ -216,8 +229,5 @@ def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampli
         gt_s = time.perf_counter() - t
         n = w.n_events
         w.close(duration)
-    wall = time.perf_counter() - wall0
-    return {
-        "path": str(Path(path)), "events": int(n), "sim_s": duration / 1e6, "wall_s": wall, "gt_s": gt_s,
-        "renders": rec.renders, "feeds": rec.feeds, **rec.timing,
-    }
+    return {"path": str(Path(path)), "events": int(n), "sim_s": duration / 1e6,
+            "wall_s": time.perf_counter() - wall0, "gt_s": gt_s, **stats}

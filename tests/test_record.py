@@ -40,21 +40,38 @@ def test_composited_frames_equal_brute_force_renders(rig):
                 np.testing.assert_array_equal(rec.frame(sample[0], sample, state), brute)
 
 
-def test_episode_blink_edges_and_seed(rig, tmp_path):
-    cfg = dataclasses.replace(rig.config)
-    st = record_episode(rig, tmp_path / "e.h5", seed=1, dvs=DVSParams.ideal())
+@pytest.fixture(scope="module")
+def static_rig():
+    from sim.envs import GraspRig, RigConfig
+
+    cfg = dataclasses.replace(RigConfig.smoke(), motion_period_s=0.1, gap_s=0.02, settle_s=0.2, tilt_deg=0.0,
+                              yaw_deg=0.0)
+    return GraspRig(cfg, seed=5)
+
+
+def test_ideal_sensor_fires_at_the_exact_blink_edges(static_rig, tmp_path):
+    st = record_episode(static_rig, tmp_path / "e.h5", seed=1, dvs=DVSParams.ideal())
     assert st["events"] > 0
     with EpisodeFile(tmp_path / "e.h5") as f:
+        assert f.attrs["object"] == static_rig.config.object_name and f.steps[0].name == "led_good"
         s = f.step("led_good")
         ev = f.events(s.t_start_us, s.t_end_us)
-        led_px = f.gt("led_px")[s.t_start_us // 1000:s.t_end_us // 1000]
-        # With an ideal sensor the ON events of an LED pixel fall at that LED's on-edges (+- 1 us).
-        k = 0
-        period, phase = int(f.scene("led_period_us")[k]), int(f.scene("led_phase_us")[k])
-        xy = np.round(np.nanmedian(led_px[:, k], axis=0)).astype(int)
-        on = ev[(ev["x"] == xy[0]) & (ev["y"] == xy[1]) & (ev["p"] == 1)]
-        assert len(on) >= 0.5 * (s.t_end_us - s.t_start_us) / period
-        dist = np.abs(((on["t"] - phase) + period / 2) % period - period / 2)
-        assert np.median(dist) <= 1
-        assert f.attrs["object"] == cfg.object_name and f.steps[0].name == "led_good"
+        k_mid = (s.t_start_us + s.t_end_us) // 2000
+        for k in range(4):
+            if not f.gt("led_visible")[k_mid, k]:
+                continue
+            period, phase = int(f.scene("led_period_us")[k]), int(f.scene("led_phase_us")[k])
+            x, y = np.round(f.gt("led_px")[k_mid, k]).astype(int)
+            px = ev[(ev["x"] == x) & (ev["y"] == y)]
+            on, off = px[px["p"] == 1], px[px["p"] == 0]
+            # ON at phase + n P, OFF at phase + n P + P/2 (evgrasp.markers.led_on), to the microsecond.
+            d_on = np.abs((on["t"] - phase + period // 2) % period - period // 2)
+            d_off = np.abs((off["t"] - phase) % period - period // 2)
+            assert len(on) and len(off) and d_on.max() <= 1 and d_off.max() <= 1
+            edges = np.unique(np.round((on["t"] - phase) / period))
+            assert len(edges) >= (s.t_end_us - s.t_start_us) // period - 1
+
+
+def test_episode_seed_is_identity_based():
     assert episode_seed(0, "box_00", 0) == episode_seed(0, "box_00", 0) != episode_seed(0, "box_00", 1)
+    assert episode_seed(0, "box_00", 0) != episode_seed(1, "box_00", 0)
