@@ -302,7 +302,9 @@ def build_object(name: str, seed: int = 0) -> ObjectSpec:
     rng = _rng_for(name, seed)
     mesh = _GENERATORS[family](rng)
     hue = rng.uniform(0, 1)
-    rgba = tuple(0.35 + 0.5 * np.clip(np.abs(((hue * 6 + np.array([0, 4, 2])) % 6) - 3) - 1, 0, 1)) + (1.0,)
+    # Saturated, darker than the light tabletop (0.78, 0.74, 0.66): the sensor sees luminance only, and
+    # a mid-grey-green object on a beige table would give its outline almost no contrast.
+    rgba = tuple(0.06 + 0.4 * np.clip(np.abs(((hue * 6 + np.array([0, 4, 2])) % 6) - 3) - 1, 0, 1)) + (1.0,)
     return _finalize(name, family, mesh, DENSITY_KG_M3[family], rgba)
 
 
