@@ -317,3 +317,41 @@ def test_led_layout_is_the_best_seen_and_matches_ground_truth(rig):
         t = np.arange(step.t_start_us, step.t_end_us, 5000)
         seen = rig.ground_truth(t)["led_visible"].mean()
         assert abs(seen - score[i]) < 0.1
+
+
+@pytest.mark.parametrize("backend", ["bogus", "osmesa"])
+def test_missing_gl_backend_one_line_error(backend):
+    """A backend that cannot load fails on import with one line naming the fix (osmesa may
+    be installed on some machines: then it simply works)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, MUJOCO_GL=backend)
+    p = subprocess.run([sys.executable, "-c", "import sim.envs"], env=env, capture_output=True, text=True,
+                       timeout=120)
+    if p.returncode == 0:
+        assert backend != "bogus"
+        return
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("RuntimeError:") and "MUJOCO_GL=egl or osmesa" in last
+
+
+def _episode_ok(name):
+    r = GraspRig(RigConfig.smoke(object_name=name), seed=0)  # raises on MuJoCo warnings / object off the table
+    assert r.warnings == {}
+    pose = r.ground_truth(np.arange(0, r.duration_us, 100_000))["object_pose"]
+    assert np.abs(pose[:, 2]).max() < 2e-3  # bottom stays on the table top (contact tolerance)
+    assert np.abs(pose[:, :2] - pose[0, :2]).max() < 1e-3  # no sliding while the arm moves
+    assert r.grasps_good.any() and (~r.grasps_good).any()
+
+
+@pytest.mark.parametrize("name", ["bowl_01", "glue_gun_02", "l_shape_03", "spatula_04"])
+def test_sample_objects_build_settle_and_stay(name):
+    _episode_ok(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", envs.OBJECT_NAMES)
+def test_every_object_builds_settles_and_stays(name):
+    _episode_ok(name)
