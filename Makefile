@@ -27,5 +27,11 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m evgrasp.bench
 
+paper: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python generate.py reproduce
+
+paper-quick: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python generate.py reproduce --quick
+
 clean:
 	rm -rf $(VENV) build *.egg-info

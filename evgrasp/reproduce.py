@@ -1,0 +1,187 @@
+"""Reproduce the paper from the twin in one command (``python generate.py reproduce``).
+
+Chain: generation -> frequency study -> LED tracking with both filters -> annotation and
+encodings (the assembled dataset) -> detector training (image-wise and object-wise) ->
+evaluation -> the report.  Every stage is resumable: a stage whose outputs exist is skipped
+unless ``--redo STAGE``.
+
+    python generate.py reproduce --quick            # a small subset, ~15 min here (what CI's paper target runs)
+    python generate.py reproduce                    # the paper protocol (91 objects, 40 tracking trials)
+    python generate.py reproduce --objects 20 --train-minutes 60
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+STAGES = ("generate", "frequency", "tracking", "dataset", "train", "evaluate", "report")
+
+
+def _run(cmd: list, log: Path) -> None:
+    """Run one stage as its own process (its own CLI), teeing output to ``log``; fail loudly."""
+    print("$ " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(ROOT)}
+    with open(log, "a") as f:
+        f.write("$ " + " ".join(map(str, cmd)) + "\n")
+        f.flush()
+        r = subprocess.run([str(c) for c in cmd], cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT)
+    if r.returncode != 0:
+        tail = log.read_text().splitlines()[-15:]
+        raise SystemExit(f"error: stage failed ({r.returncode}): {' '.join(map(str, cmd))}\n" + "\n".join(tail))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="generate.py reproduce", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="a small subset of every stage (CI)")
+    ap.add_argument("--out", default=None, help="work folder (default runs/paper or runs/paper-quick)")
+    ap.add_argument("--objects", type=int, default=None, help="objects to generate (default 91; quick 4)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=1, help="generation worker processes")
+    ap.add_argument("--train-minutes", type=float, default=None, help="training budget per split (default 60; quick 2)")
+    ap.add_argument("--report", default=None, help="report path (default docs/validation.md; quick: OUT/validation.md)")
+    ap.add_argument("--redo", nargs="*", default=[], choices=STAGES, help="rerun these stages even if done")
+    a = ap.parse_args(argv)
+    q = a.quick
+    out = Path(a.out or ("runs/paper-quick" if q else "runs/paper")).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "reproduce.log"
+    n_obj = a.objects or (4 if q else 91)
+    minutes = a.train_minutes if a.train_minutes is not None else (2.0 if q else 60.0)
+    report = Path(a.report) if a.report else (out / "validation.md" if q else ROOT / "docs" / "validation.md")
+    py = sys.executable
+    t0 = time.perf_counter()
+    times = {}
+
+    def stage(name, done: Path, cmds):
+        if done.exists() and name not in a.redo:
+            print(f"[{name}] done already ({done})")
+            return
+        s = time.perf_counter()
+        for c in cmds:
+            _run(c, log)
+        times[name] = time.perf_counter() - s
+        print(f"[{name}] {times[name]:.0f} s", flush=True)
+
+    data = out / "data"
+    gen = [py, "generate.py", "--objects", str(n_obj), "--out", data, "--seed", str(a.seed),
+           "--workers", str(a.workers)] + (["--preset", "smoke"] if q else [])
+    stage("generate", data / "README.md", [gen])
+    freq = [py, "-m", "evgrasp.studies.frequency", "--out", out / "frequency.png", "--json", out / "frequency.json"]
+    if q:
+        freq += ["--trials", "single_static", "default_moving", "--motion-period-s", "0.5"]
+    stage("frequency", out / "frequency.json", [freq])
+    stage("tracking", out / "tracking" / "results.json",
+          [[py, "-m", "evgrasp.tracking.evaluate", data / "episodes", "--out", out / "tracking", "--trials",
+            str(min(40, 2 * n_obj)), "--seed", str(a.seed)] + ([] if q else ["--noise-hz", "0,1,5"])])
+    ds = out / "dataset"
+    stage("dataset", ds / "splits.json",
+          [[py, "-m", "evgrasp.dataset", "build", data / "episodes", ds, "--seed", str(a.seed)]
+           + (["--k-folds", "2"] if q else []),
+           [py, "-m", "evgrasp.dataset", "validate", ds, "--json", out / "annotation.json"],
+           [py, "-m", "evgrasp.dataset", "figures", ds, "--out", out / "figures"]])
+    runs = out / "detect"
+    stage("train", runs / "object_wise" / "run.json",
+          [[py, "-m", "evgrasp.detect.train", ds, "--out", runs / split, "--split", split, "--max-minutes",
+            str(minutes), "--seed", str(a.seed), "--no-progress"] for split in ("image_wise", "object_wise")])
+    stage("evaluate", out / "detect_eval" / "results.json",
+          [[py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval", "--time"],
+           [py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval_tracked", "--source",
+            "tracked"]])
+    write_report(out, report, quick=q, command="python generate.py reproduce " + " ".join(argv or sys.argv[2:]))
+    print(f"report: {report} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+# -- the report -------------------------------------------------------------------------------------------
+
+PAPER_TRACKING = "SMP: 6 failed of 40, 0 never-tracked; general particle filter: 13 failed of 40, 4 never-tracked"
+
+
+def _md(path: Path, fallback: str = "(not produced)") -> str:
+    return path.read_text().strip() if path.exists() else fallback
+
+
+def _figs(out: Path, report: Path, pattern: str, limit: int = 4) -> list[str]:
+    """Copy figures next to the report (docs/figures/validation/) and return Markdown image links."""
+    dest = report.parent / "figures" / "validation"
+    dest.mkdir(parents=True, exist_ok=True)
+    lines = []
+    for p in sorted(out.glob(pattern))[:limit]:
+        name = "_".join(p.relative_to(out).parts)
+        shutil.copy(p, dest / name)
+        lines.append(f"![{p.stem}]({os.path.relpath(dest / name, report.parent)})")
+    return lines
+
+
+def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
+    freq = json.loads((out / "frequency.json").read_text()) if (out / "frequency.json").exists() else {}
+    ann = json.loads((out / "annotation.json").read_text()) if (out / "annotation.json").exists() else {}
+    L = [
+        "# Validation: the paper's results, regenerated from the twin",
+        "",
+        f"Produced by `{command}` (work folder `{os.path.relpath(out, ROOT)}`)" + (" — quick subset." if quick else "."),
+        "Every number below comes from simulation and is measured against the twin's exact ground truth.",
+        "",
+        "## Frequency selection (Section III-A, Figs. 4-5)",
+        "",
+        "Share of same-type transition intervals at each LED's pixels within ±5% of its period "
+        "(`python -m evgrasp.studies.frequency`). Paper: 3000 µs and longer are clean; 1500 and 2000 µs are not "
+        "(the LED cannot be followed); moving markers degrade the higher frequencies.",
+        "",
+        "| trial | " + " | ".join(f"LED {i + 1}" for i in range(4)) + " |",
+        "|---|---|---|---|---|",
+    ]
+    for name, s in freq.items():
+        L.append(f"| {name.replace('_', ' ')} | " + " | ".join(
+            f"{d['period_us']} µs: {100 * d['within_5pct']:.0f}% (n={d['intervals']})" for d in s["per_led"]) + " |")
+    L += [""] + _figs(out, report, "frequency.png", 1) + [
+        "",
+        "## LED tracking: SMP vs general particle filter (Section III-D)",
+        "",
+        f"Paper: {PAPER_TRACKING}.",
+        "",
+        _md(out / "tracking" / "table.md"),
+        "",
+    ] + _figs(out / "tracking", report, "trails_*.png", 2) + _figs(out / "tracking", report, "overlay_*.png", 2) + [
+        "",
+        "## Annotation (Section IV-B)",
+        "",
+        "Error of the tracked single-grasp rectangles and of the homography-propagated multi-grasp rectangles "
+        "against ground truth, and the synchronisation error (`python -m evgrasp.dataset validate`).",
+        "",
+        "```json",
+        json.dumps(ann, indent=1)[:4000],
+        "```",
+        "",
+    ] + _figs(out / "figures", report, "annotations_*.png", 2) + _figs(out / "figures", report, "encodings*.png", 1) + [
+        "",
+        "## Detection (Section VI, Tables I and II)",
+        "",
+        "Paper (real DAVIS data): image-wise 97.8% (bright) / 96.2% (dark), object-wise 93% / 92.5% at (25%, 30°).",
+        "",
+        "Against exact ground-truth grasps:",
+        "",
+        _md(out / "detect_eval" / "tables.md"),
+        "",
+        "Against the tracked (SMP) annotations:",
+        "",
+        _md(out / "detect_eval_tracked" / "tables.md"),
+        "",
+    ] + _figs(out / "detect_eval", report, "fig15*.png", 1) + _figs(out / "detect", report, "*/loss.png", 2)
+    report.parent.mkdir(parents=True, exist_ok=True)
+    tmp = report.with_name(report.name + ".tmp")
+    tmp.write_text("\n".join(L) + "\n")
+    os.replace(tmp, report)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
