@@ -597,39 +597,59 @@ class GraspRig:
         }
         m, d = self.model, self.data
         gid = np.zeros(1, dtype=np.int32)
+        hit = np.zeros((n, 4), dtype=bool)
+        leds = np.full((n, 4, 3), np.nan)
+        groups = {}
+        for w in LED_GROUP:
+            groups[w] = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)
+            groups[w][LED_GROUP[w]] = 1
         for i, ti in enumerate(t):
             self._set_time(int(ti))
             P = self._cam_pose()
             out["cam_pose"][i] = P
             out["joints"][i] = d.qpos[self.arm_qadr]
             out["object_pose"][i] = d.qpos[self.obj_qadr:self.obj_qadr + 7]
-            out["grasps_px"][i] = project(self.grasps_world, P, K)[0]
             step = self.step_at(int(ti))
             if step is None or step.leds is None:
                 continue
-            pts = self.led_world[step.leds]
-            uv, z = project(pts, P, K)
-            out["led_px"][i] = uv
-            group = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)
-            group[LED_GROUP[step.leds]] = 1
+            pts = leds[i] = self.led_world[step.leds]
             for k in range(4):
-                inside = z[k] > 0 and -0.5 <= uv[k, 0] <= W - 0.5 and -0.5 <= uv[k, 1] <= H - 0.5
-                if not inside:
-                    continue
-                # Ray to a point just inside the LED's top face: visible iff the LED is hit first.
+                # Ray to a point just inside the LED's top face: visible iff that LED is hit first.
                 target = pts[k] - [0.0, 0.0, 1e-4]
-                mujoco.mj_ray(m, d, P[:3, 3], target - P[:3, 3], group, 1, self.cam_body, gid)
-                out["led_visible"][i, k] = gid[0] == self.led_geom[step.leds][k]
+                mujoco.mj_ray(m, d, P[:3, 3], target - P[:3, 3], groups[step.leds], 1, self.cam_body, gid)
+                hit[i, k] = gid[0] == self.led_geom[step.leds][k]
+        out["grasps_px"] = self._project_batch(self.grasps_world, out["cam_pose"])
+        uv, z = self._project_batch(leds, out["cam_pose"], per_time=True, depth=True)
+        out["led_px"] = uv
+        with np.errstate(invalid="ignore"):
+            inside = (z > 0) & (uv[..., 0] >= -0.5) & (uv[..., 0] <= W - 0.5) & (uv[..., 1] >= -0.5) \
+                & (uv[..., 1] <= H - 0.5)
+        out["led_visible"] = hit & inside
         return out
+
+    def _project_batch(self, points_world, cam_poses, per_time=False, depth=False):
+        """Points (..., 3) (or (T, ..., 3) with per_time) seen from cam_poses (T, 4, 4) -> uv (T, ..., 2)
+        [and depth (T, ...)], through evgrasp.camera.project in camera coordinates."""
+        R, c = cam_poses[:, :3, :3], cam_poses[:, :3, 3]
+        p = np.asarray(points_world, dtype=np.float64)
+        T = len(cam_poses)
+        if not per_time:
+            p = np.broadcast_to(p, (T,) + p.shape)
+        shape = p.shape
+        q = p.reshape(T, -1, 3) - c[:, None, :]
+        pc = np.einsum("tji,tnj->tni", R, q)  # R^T (p - c)
+        uv, z = project(pc, np.eye(4), self.camera.K)
+        uv, z = uv.reshape(shape[:-1] + (2,)), z.reshape(shape[:-1])
+        return (uv, z) if depth else uv
 
     def project_world(self, points_world: np.ndarray, t_us) -> np.ndarray:
         """Pixel positions of fixed world points (N, 3) at times (T,) -> (T, N, 2)."""
         t = np.atleast_1d(np.asarray(t_us, dtype=np.int64))
-        out = np.zeros((len(t),) + np.shape(points_world)[:-1] + (2,))
+        poses = np.zeros((len(t), 4, 4))
         for i, ti in enumerate(t):
             self._set_time(int(ti))
-            out[i] = project(points_world, self._cam_pose(), self.camera.K)[0]
-        return out
+            poses[i] = self._cam_pose()
+        return self._project_batch(points_world, poses)
 
     def config_dict(self) -> dict:
         """JSON-able full configuration (config fields + seed + derived scene facts)."""
