@@ -30,7 +30,7 @@ import numpy as np
 
 __all__ = [
     "grasping_parallelogram", "parallelogram_to_rectangle", "lookup_cycles",
-    "HomographyParams", "homographies", "apply_homography",
+    "HomographyParams", "homographies", "apply_homography", "register_points",
     "SmoothParams", "smooth_tracks", "MultiGraspParams", "multi_grasps",
     "corner_error_px",
 ]
@@ -204,6 +204,47 @@ def apply_homography(H, pts) -> np.ndarray:
         return q[..., :2] / q[..., 2:3]
 
 
+def register_points(pts, params: HomographyParams = HomographyParams(), ref_index: int | None = None):
+    """Homographies of every frame from a reference frame, and the reference positions of all points.
+
+    pts: (C, P, 2) tracked points of one plane (the eight LEDs), NaN where a point
+    is not seen (occluded, or no tracking evidence).  ref_index: the reference
+    frame (default: the first frame with the most points).  Two passes: (1)
+    H_k from the points seen in both the reference and frame k; (2) points not
+    seen in the reference are placed there as the median of H_k^-1 p_k over the
+    frames that see them, and H_k is re-estimated from all points (RANSAC).
+    Returns (H (C, 3, 3) reference -> frame k, NaN where undetermined, identity at
+    the reference; ref (P, 2) reference positions, NaN if a point is never seen;
+    ref_index).  ``apply_homography(H, ref)`` then gives every point in every frame.
+    """
+    p = np.asarray(pts, dtype=np.float64)
+    if p.ndim != 3 or p.shape[-1] != 2:
+        raise ValueError(f"pts must be (frames, points, 2), got shape {p.shape}")
+    C, P, _ = p.shape
+    seen = np.all(np.isfinite(p), axis=-1)
+    if ref_index is None:
+        ref_index = int(np.argmax(seen.sum(axis=1))) if C else 0
+    H = np.full((C, 3, 3), np.nan)
+    if C == 0:
+        return H, np.full((P, 2), np.nan), ref_index
+    ref = p[ref_index].copy()
+    for _ in range(2):
+        H = homographies(ref, p, params)
+        H[ref_index] = np.eye(3)
+        okH = np.all(np.isfinite(H), axis=(1, 2))
+        missing = ~np.all(np.isfinite(ref), axis=-1)
+        if not missing.any() or not okH.any():
+            break
+        Hinv = np.full_like(H, np.nan)
+        Hinv[okH] = np.linalg.inv(H[okH])
+        for l in np.flatnonzero(missing):
+            ks = np.flatnonzero(okH & seen[:, l])
+            if ks.size:
+                back = np.stack([apply_homography(Hinv[k], p[k, l][None])[0] for k in ks])
+                ref[l] = np.median(back, axis=0)
+    return H, ref, ref_index
+
+
 @dataclasses.dataclass(frozen=True)
 class SmoothParams:
     """Particle filter over point trajectories, one filter per point, constant-velocity particles.
@@ -357,7 +398,8 @@ def multi_grasps(led_xy, first_grasps, params: MultiGraspParams = MultiGraspPara
     layouts), one row per 1 ms cycle, NaN where missing.  first_grasps: (G, 4, 2)
     grasp corners in the first frame (the manual annotation's role).
     first_index: the cycle the grasps belong to; default the first cycle with
-    at least ``min_points`` finite LED points.  Returns (C, G, 4, 2) quadrilaterals
+    at least ``min_points`` finite LED points.  Points missing in that frame are
+    recovered from the others (:func:`register_points`).  Returns (C, G, 4, 2) quadrilaterals
     (not reshaped; apply :func:`parallelogram_to_rectangle` for rectangles).
     """
     pts = np.asarray(led_xy, dtype=np.float64)
@@ -380,8 +422,7 @@ def multi_grasps(led_xy, first_grasps, params: MultiGraspParams = MultiGraspPara
         if cand.size == 0:
             return out
         first_index = int(cand[0])
-    H = homographies(pts[first_index], pts, params.homography)
-    H[first_index] = np.eye(3)
+    H, _, _ = register_points(pts, params.homography, first_index)
     out = apply_homography(H, g)
     if params.smooth_grasps is not None:
         out = smooth_tracks(out.reshape(C, -1, 2), params.smooth_grasps, rng).reshape(out.shape)

@@ -32,12 +32,12 @@ import h5py
 import numpy as np
 
 from evgrasp.annotate import (
-    MultiGraspParams, SmoothParams, corner_error_px, lookup_cycles, multi_grasps, parallelogram_to_rectangle,
-    smooth_tracks,
+    MultiGraspParams, SmoothParams, apply_homography, corner_error_px, lookup_cycles, multi_grasps,
+    parallelogram_to_rectangle, register_points, smooth_tracks,
 )
 from evgrasp.encode import EncodeParams, LIFParams, merged_windows, window_starts
 from evgrasp.io import EpisodeFile
-from evgrasp.tracking.filters import TrackerParams, track
+from evgrasp.tracking.filters import TrackerParams, run_tracker
 from evgrasp.tracking.sync import SyncParams, aligned_windows, pick_boundaries, step_offset_us
 
 __all__ = [
@@ -61,6 +61,10 @@ class DatasetParams:
     tracker: the tracker's constants (None: the paper's, :class:`evgrasp.tracking.filters.TrackerParams`).
     sync: the by-eye step-boundary error and motion-period error of the synchronisation
     (:class:`evgrasp.tracking.sync.SyncParams`); boundaries are drawn once per episode from the seed.
+    min_evidence: a tracked LED counts as seen in a cycle when its particles' temporal evidence is at
+    least this multiple of the tracker's reselection threshold Th_l (eq. 9); an occluded marker keeps a
+    stale estimate with little evidence (on twin episodes: visible cycles >= ~12 Th_l, 5th percentile;
+    occluded ones ~1 Th_l, median).
     smooth_leds: particle-filter smoothing of each LED step's tracked trajectories, on the
     tracker's own 1 ms time base, before they are mapped onto the object-only steps (it
     also bridges dropouts of up to ``max_gap_cycles``); None keeps the raw tracks.
@@ -76,6 +80,7 @@ class DatasetParams:
     track_method: str = "smp"
     tracker: TrackerParams | None = None
     sync: SyncParams = SyncParams()
+    min_evidence: float = 10.0
     smooth_leds: SmoothParams | None = SmoothParams()
     multi: MultiGraspParams = MultiGraspParams(smooth_leds=None)
     k_folds: int = 5
@@ -85,6 +90,8 @@ class DatasetParams:
         EncodeParams(self.window_ms, self.stride_ms, self.lif)  # validates the windows
         if self.track_method not in ("smp", "pf"):
             raise ValueError(f"track_method must be 'smp' or 'pf', got {self.track_method!r}")
+        if not self.min_evidence >= 0:
+            raise ValueError(f"min_evidence must be >= 0 (a multiple of the reselection threshold), got {self.min_evidence}")
         if int(self.k_folds) < 2:
             raise ValueError(f"k_folds must be at least 2 (one fold is the test set), got {self.k_folds}")
 
@@ -190,19 +197,24 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             raise ValueError(f"{path}: needs a good and a bad LED step and object-only steps, got {[s.name for s in steps]}")
         # 1) track the LEDs of each LED step (Section III)
         tracked, smoothed = {}, {}
+        tparams = params.tracker or TrackerParams()
+        th = tparams.reselect_thresholds(periods)
         for k, (layout, s) in enumerate(sorted(led_steps.items())):
             ev = ep.events(s.t_start_us, s.t_end_us)
-            tracked[layout] = track(ev, periods, params.track_method, params.tracker, seed=track_seed + k,
-                                    width=W, height=H, t0_us=s.t_start_us, t1_us=s.t_end_us)
-            tc, xy = tracked[layout]
-            smoothed[layout] = (tc, xy if params.smooth_leds is None else
+            r = run_tracker(ev, periods, params.track_method, tparams, seed=track_seed + k,
+                            width=W, height=H, t0_us=s.t_start_us, t1_us=s.t_end_us)
+            tracked[layout] = (r.t_us, r.xy)
+            # a marker without evidence (occluded, out of view) keeps a stale estimate: drop it
+            xy = np.where((r.evidence >= params.min_evidence * th)[..., None], r.xy, np.nan)
+            smoothed[layout] = (r.t_us, xy if params.smooth_leds is None else
                                 smooth_tracks(xy, params.smooth_leds, seed=track_seed + 10 + k))
         out = {k: [] for k in ("frames/merged", "frames/t0_us", "frames/t1_us", "frames/lighting")}
         for src in SOURCES:
             for name in ("good", "bad", "multi", "multi_good"):
                 out[f"grasps/{src}/{name}"] = []
         diag = {k: [] for k in ("t_us", "single_good", "single_bad", "single_good_raw", "single_bad_raw",
-                                "multi_quad", "multi_rect", "multi_quad_raw", "visible_good", "visible_bad")}
+                                "single_good_direct", "single_bad_direct", "multi_quad", "multi_rect", "multi_quad_raw",
+                                "visible_good", "visible_bad")}
         for si, s in enumerate(obj_steps):
             # 2) the 1 ms cycle grid of the object-only step and its synchronised LED times (eq. 1)
             t_cyc = np.arange(s.t_start_us, s.t_end_us, 1000, dtype=np.int64)
@@ -214,23 +226,27 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
                 for dst, src in ((leds, smoothed), (leds_raw, tracked)):
                     tc, xy = src[layout]
                     dst[layout] = lookup_cycles(tc, xy, t_led)
-            # 3) single grasps: tracked and ground truth, reshaped (Section IV-B)
-            single = {"tracked": {}, "gt": {}}
-            for layout in ("good", "bad"):
-                single["tracked"][layout] = parallelogram_to_rectangle(leds[layout])
-                gt_xy = project_many(led_world[layout], gt_pose[gi], K)
-                single["gt"][layout] = parallelogram_to_rectangle(gt_xy)
-            # 4) multi-grasps by homography from the first frame (eq. 16); first-frame grasps from GT
+            # 3) the eight LEDs on one time base, registered to a reference frame by homographies (eq. 16);
+            #    LEDs not seen in a cycle are recovered through that cycle's homography
             led8 = np.concatenate([leds["good"], leds["bad"]], axis=1)
             led8_raw = np.concatenate([leds_raw["good"], leds_raw["bad"]], axis=1)
-            n_ok = np.sum(np.all(np.isfinite(led8), axis=-1), axis=-1)
-            cand = np.flatnonzero(n_ok >= params.multi.homography.min_points)
+            Hk, ref8, r = register_points(led8, params.multi.homography)
+            filled = apply_homography(Hk, ref8)
+            led8_lab = np.where(np.isfinite(filled), filled, led8)
+            # 4) single grasps: tracked and ground truth, reshaped (Section IV-B)
+            single = {"tracked": {}, "gt": {}}
+            for li, layout in enumerate(("good", "bad")):
+                single["tracked"][layout] = parallelogram_to_rectangle(led8_lab[:, 4 * li:4 * li + 4])
+                gt_xy = project_many(led_world[layout], gt_pose[gi], K)
+                single["gt"][layout] = parallelogram_to_rectangle(gt_xy)
+            # 5) multi-grasps: the reference frame's grasp candidates (GT, the manual annotation's role)
+            #    carried to every cycle
             G = gt_grasps.shape[1]
-            quad = np.full((len(t_cyc), G, 4, 2), np.nan)
-            if cand.size:
-                first = int(cand[0])
-                quad = multi_grasps(led8, gt_grasps[gi[first]], params.multi, seed=multi_seed + si, first_index=first)
-            # the same without any smoothing, for the diagnostics (its own first frame)
+            quad = apply_homography(Hk, gt_grasps[gi[r]])
+            if params.multi.smooth_grasps is not None:
+                quad = smooth_tracks(quad.reshape(len(t_cyc), -1, 2), params.multi.smooth_grasps,
+                                     multi_seed + si).reshape(quad.shape)
+            # the paper-literal chain for the diagnostics: raw tracks, first frame with >= 4 LEDs, no smoothing
             raw = np.full_like(quad, np.nan)
             n_raw = np.sum(np.all(np.isfinite(led8_raw), axis=-1), axis=-1)
             cand_raw = np.flatnonzero(n_raw >= params.multi.homography.min_points)
@@ -245,9 +261,11 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             diag["visible_bad"].append(vis["bad"])
             diag["single_good"].append(corner_error_px(single["tracked"]["good"], single["gt"]["good"]))
             diag["single_bad"].append(corner_error_px(single["tracked"]["bad"], single["gt"]["bad"]))
-            for layout in ("good", "bad"):
+            for li, layout in enumerate(("good", "bad")):
                 diag[f"single_{layout}_raw"].append(corner_error_px(parallelogram_to_rectangle(leds_raw[layout]),
                                                                     single["gt"][layout]))
+                diag[f"single_{layout}_direct"].append(corner_error_px(parallelogram_to_rectangle(leds[layout]),
+                                                                       single["gt"][layout]))
             diag["multi_quad"].append(corner_error_px(quad, gt_grasps[gi]))
             diag["multi_quad_raw"].append(corner_error_px(raw, gt_grasps[gi]))
             diag["multi_rect"].append(corner_error_px(multi["tracked"], multi["gt"]))
@@ -554,8 +572,8 @@ def annotation_errors(directory) -> dict:
     """
     d = Path(directory)
     caches = sorted((d / "cache").glob("*.h5"))
-    keys = ("single_good", "single_bad", "single_good_raw", "single_bad_raw", "multi_quad", "multi_quad_raw",
-            "multi_rect")
+    keys = ("single_good", "single_bad", "single_good_raw", "single_bad_raw", "single_good_direct",
+            "single_bad_direct", "multi_quad", "multi_quad_raw", "multi_rect")
     pooled = {k: [] for k in keys + ("single_good_visible", "single_bad_visible", "multi_quad_visible")}
     vis_share = {"good": [], "bad": []}
     per_ep = {}

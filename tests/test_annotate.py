@@ -223,3 +223,26 @@ def test_implausible_homography_rejected():
     assert np.isfinite(homographies(src, shrink, HomographyParams(max_area_ratio=5.0))).all()
     with pytest.raises(ValueError, match="max_area_ratio"):
         HomographyParams(max_area_ratio=1.0)
+
+
+def test_register_points_recovers_occluded_points():
+    from evgrasp.annotate import register_points
+    rng = np.random.default_rng(11)
+    C = 300
+    Hs = np.stack([np.array([[np.cos(a), -np.sin(a), 15 * np.sin(3 * a)], [np.sin(a), np.cos(a), -10 * a],
+                             [2e-4 * a, -1e-4 * a, 1]]) for a in np.linspace(0, 0.4, C)])
+    leds0 = _two_layouts(rng)
+    true = apply_homography(Hs, leds0)
+    obs = true + rng.normal(0, 0.1, true.shape)  # the noise of smoothed tracks
+    # a tall object hides one side, then the other: points 0, 1, 4 unseen in the first 40 %, 2, 3 in the
+    # last 40 %, point 6 never together with all the others
+    obs[: 2 * C // 5, [0, 1, 4]] = np.nan
+    obs[3 * C // 5:, [2, 3]] = np.nan
+    obs[2 * C // 5: 3 * C // 5, 6] = np.nan
+    H, ref, r = register_points(obs)
+    assert 2 * C // 5 <= r < 3 * C // 5
+    assert np.isfinite(ref).all() and np.all(np.isfinite(H), axis=(1, 2)).mean() > 0.99
+    filled = apply_homography(H, ref)
+    err = np.linalg.norm(filled - true, axis=-1)
+    # points never seen with the others are extrapolated through H: a few times the input noise
+    assert np.nanmedian(err) < 0.3 and np.nanpercentile(err, 95) < 1.5
