@@ -44,7 +44,7 @@ class TrainConfig:
     neg_pos_ratio: float = 3.0
     alpha: float = 1.0
     clip_grad_norm: float = 10.0  # 0 = off; guards the first steps of training from scratch
-    max_minutes: float = 0.0  # > 0: stop after the epoch that passes this wall time (schedule kept)
+    max_minutes: float = 0.0  # > 0: stop after the epoch that passes this wall time; the lr decay follows it
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1:
@@ -71,10 +71,12 @@ def match_batch(boxes, labels, priors, threshold=0.5, variances=(0.1, 0.2)):
     return torch.stack([p[0] for p in pairs]), torch.stack([p[1] for p in pairs])
 
 
-def _lr_at(step: int, total: int, warmup: int, lr: float) -> float:
+def _lr_at(step: int, total: int, warmup: int, lr: float, time_fraction: float = 0.0) -> float:
+    """Linear warm-up, then cosine decay to 1 % of ``lr``; the decay follows whichever is further along,
+    the steps or the wall time (``time_fraction`` of --max-minutes), so a time-limited run still anneals."""
     if step < warmup:
         return lr * (step + 1) / warmup
-    f = (step - warmup) / max(1, total - warmup)
+    f = max((step - warmup) / max(1, total - warmup), time_fraction)
     return lr * (0.01 + 0.99 * 0.5 * (1 + np.cos(np.pi * min(1.0, f))))
 
 
@@ -154,7 +156,7 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
     mon_loader = torch.utils.data.DataLoader(mon, batch_size=64, collate_fn=collate) if mon else None
     steps_per_epoch = len(loader)
     total = steps_per_epoch * tc.epochs
-    history, start_epoch = [], 0
+    history, start_epoch, elapsed_s = [], 0, 0.0
     ckpt_path = run_dir / "last.pt"
     if resume and ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
@@ -166,12 +168,12 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
         if aug_rng is not None and ck.get("aug_rng") is not None:
             aug_rng.bit_generator.state = ck["aug_rng"]
         torch.set_rng_state(ck["torch_rng"])
-        history, start_epoch = ck["history"], ck["epoch"]
+        history, start_epoch, elapsed_s = ck["history"], ck["epoch"], ck.get("elapsed_s", 0.0)
         log(f"resumed from {ckpt_path} at epoch {start_epoch}")
     meta = {"dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold, "seed": seed,
             "train": dataclasses.asdict(tc), "n_train": int(len(train_idx)), "n_test": int(len(test_idx))}
     (run_dir / "run.json").write_text(json.dumps({**meta, "detector": detector.to_dict()}, indent=1))
-    t_start = time.time()
+    t_start = time.time() - elapsed_s  # the time budget spans resumed runs
     net.train()
     for epoch in range(start_epoch, tc.epochs):
         sums, n_img, t0 = np.zeros(3), 0, time.time()
@@ -179,7 +181,8 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
         for it, (x, boxes, labels) in enumerate(bar):
             step = epoch * steps_per_epoch + it
             for g in opt.param_groups:
-                g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr)
+                tf = (time.time() - t_start) / (60 * tc.max_minutes) if tc.max_minutes > 0 else 0.0
+                g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr, tf)
             loc_t, conf_t = match_batch(boxes, labels, priors, tc.match_threshold, detector.variances)
             loss, lc, lr_ = criterion(*net(x.to(device)), loc_t.to(device), conf_t.to(device))
             opt.zero_grad(set_to_none=True)
@@ -198,7 +201,7 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
         _save_atomic({"model": {k: v.cpu() for k, v in net.state_dict().items()}, "optimizer": opt.state_dict(),
                       "config": detector.to_dict(),
                       "epoch": epoch + 1, "history": history, "torch_generator": gen.get_state(),
-                      "torch_rng": torch.get_rng_state(),
+                      "torch_rng": torch.get_rng_state(), "elapsed_s": time.time() - t_start,
                       "aug_rng": aug_rng.bit_generator.state if aug_rng is not None else None, **meta}, ckpt_path)
         last = epoch + 1 == tc.epochs or (tc.max_minutes > 0 and (time.time() - t_start) / 60 > tc.max_minutes)
         _write_curves(history, run_dir, png=last or (epoch + 1) % plot_every == 0)
