@@ -6,16 +6,17 @@ import numbers
 
 import numpy as np
 
-from evgrasp.emulator.kernels import TWO_PI, bad_bits_max, finish_events, pass_a_filter, pass_a_plain, pass_b
+from evgrasp.emulator.kernels import TWO_PI, advance, bad_bits_max
 from evgrasp.emulator.params import DVSParams
 from evgrasp.events import EVENT_DTYPE, empty_events
 
 __all__ = ["DVSEmulator"]
 
+_NO_RANDOM = np.zeros(0)
+
 # unsigned view, bit pattern of +inf, bit pattern of -0.0 (float32, float64)
 _BITS = {4: (np.uint32, np.uint32(0x7F800000), np.uint32(0x80000000)),
          8: (np.uint64, np.uint64(0x7FF0000000000000), np.uint64(0x8000000000000000))}
-_NO_SHOT = (np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.uint8))
 
 
 class DVSEmulator:
@@ -166,53 +167,24 @@ class DVSEmulator:
         t0 = float(self._t_last_us - self._t0_us)
         t1 = float(t_us - self._t0_us)
         dt = t1 - t0
-        n_pix = u.shape[0]
-        if p.shot_rate_hz > 0 and dt > 0:
-            # thinning: candidates at the darkest rate, kept with probability rate(I) / max rate
-            r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
-            m = self._noise.poisson(r_max * n_pix * dt * 1e-6)
-            r = self._noise.random((4, m))
-            pix = np.minimum((r[0] * n_pix).astype(np.int64), n_pix - 1)
-            jm = 0.5 * (self._j[pix] + j[pix])
-            ok = r[1] * r_max < p.shot_rate_hz * np.sqrt(p.i_ref / jm)
-            pix, ts, pol = pix[ok], t0 + r[2][ok] * dt, (r[3][ok] < 0.5).astype(np.uint8)
-            order = np.lexsort((ts, pix))
-            shot_pix, shot_t, shot_p = pix[order], ts[order], pol[order]
-        else:
-            shot_pix, shot_t, shot_p = _NO_SHOT
         k_max = TWO_PI * p.cutoff_hz * 1e-6
-        filt = k_max > 0
-        if filt and dt == 0:
+        if k_max > 0 and dt == 0:
             # a step through the low-pass: y is continuous, nothing fires until time passes
             self._u, self._j = u, j
             self._t_last_us = t_us
             return empty_events()
-        y0, flag = self._y, self._flag
-        if filt and dt > 0:
-            y1 = self._y_next
-            pass_a_filter(u, j, self._u, self._j, y0, self._drift, self._hi, self._lo, y1, flag,
-                          t0, t1, k_max, 1.0 / p.i_ref)
+        r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)  # the darkest pixel's shot-noise rate
+        if r_max > 0 and dt > 0:
+            shot_r = self._noise.random(4 * self._noise.poisson(r_max * u.shape[0] * dt * 1e-6))
         else:
-            y1 = y0 if filt else u.astype(np.float64)
-            pass_a_plain(u, self._u, self._drift, self._hi, self._lo, flag, t0, t1)
-        if len(shot_pix):
-            flag[shot_pix] = 1
-        et, ei, ep = pass_b(
-            self._flag_pad, self._flag64, u, j, self._u, self._j, y0, t0, t1, self._ref, self._c_on, self._c_off, self._drift,
-            self._t_rel, self._hi, self._lo, k_max, p.i_ref, float(p.refractory_us),
-            shot_pix, shot_t, shot_p, self._cap,
-        )
+            shot_r = _NO_RANDOM
+        ev = advance(u, j, self._u, self._j, self._y, self._y_next, self._ref, self._c_on, self._c_off,
+                     self._drift, self._t_rel, self._hi, self._lo, self._flag_pad, self._flag64,
+                     t0, t1, self._t0_us, self.width, k_max, p.i_ref, float(p.refractory_us),
+                     shot_r, p.shot_rate_hz, r_max, self._cap)
         # the new sample becomes the state
         self._u, self._j = u, j
-        if y1 is self._y_next:
-            self._y, self._y_next = self._y_next, self._y
-        elif y1 is not y0:
-            self._y = y1
+        self._y, self._y_next = self._y_next, self._y
         self._t_last_us = t_us
-        n = et.shape[0]
-        if n == 0:
-            return empty_events()
-        self._cap = max(self._cap, int(1.25 * n))
-        ev = np.empty(n, dtype=EVENT_DTYPE)
-        finish_events(et, ei, ep, self._t0_us, self.width, ev["t"], ev["x"], ev["y"], ev["p"])
+        self._cap = max(self._cap, int(1.25 * len(ev)))
         return ev

@@ -22,10 +22,14 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit
 
+from evgrasp.events import EVENT_DTYPE
+
 TWO_PI = 2.0 * math.pi
+EVENT_RECORD = numba.from_dtype(EVENT_DTYPE)
 BLIND = 1e300  # thresholds of a pixel held in reset: -BLIND / +BLIND (finite: pass A uses fastmath)
 
 
@@ -88,11 +92,11 @@ def _push(buf_t, buf_i, buf_p, n, t, i, p):
 
 @njit(cache=True, inline="always")
 def _exp_neg(x):
-    """exp(-x) for x >= 0, branch-free so loops vectorise: exp(-x / 1024) by Taylor (degree 7),
-    squared 10 times; relative error < 1e-11 (x is clamped at 64: exp(-64) ~ 1e-28)."""
-    v = -min(x, 64.0) * (1.0 / 1024.0)
+    """exp(-x) for x >= 0, branch-free so loops vectorise: exp(-x / 512) by Taylor (degree 7),
+    squared 9 times; relative error < 1e-11 (x is clamped at 32: exp(-32) ~ 1e-14)."""
+    v = -min(x, 32.0) * (1.0 / 512.0)
     p = 1.0 + v * (1.0 + v * (0.5 + v * (1.0 / 6.0 + v * (1.0 / 24.0 + v * (1.0 / 120.0 + v * (1.0 / 720.0 + v * (1.0 / 5040.0)))))))
-    for _ in range(10):
+    for _ in range(9):
         p = p * p
     return p
 
@@ -135,11 +139,11 @@ def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, in
         l = lo[i]
         # an extremum inside (w' changes sign): w is convex (B > 0) or concave (B < 0), so the
         # tangents at the two ends meet beyond the extremum value: a bound without a log
+        # (they meet at w0 + g0 (w1 - w0 - g1 dt) / (g0 - g1); g0 - g1 < 0 when convex, > 0 when
+        # concave, so "beyond the threshold" needs no division)
         ext = np.uint8(g0 > 0.0) ^ np.uint8(g1 > 0.0)
-        den = g0 - g1
-        den = den if den != 0.0 else 1.0
-        wx = w0 + g0 * (w1 - w0 - g1 * dt) / den
-        beyond = np.uint8(wx <= l) if B > 0.0 else np.uint8(wx >= h)
+        thr = l if B > 0.0 else h
+        beyond = np.uint8(g0 * (w1 - w0 - g1 * dt) >= (thr - w0) * (g0 - g1))
         flag[i] = (np.uint8(w0 >= h) | np.uint8(w1 >= h) | np.uint8(w0 <= l) | np.uint8(w1 <= l)
                    | (ext & beyond))
 
@@ -371,3 +375,58 @@ def _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr):
     else:
         hi_thr[i] = R + c_on[i]
         lo_thr[i] = R - c_off[i]
+
+
+@njit(cache=True)
+def shot_candidates(r, j0, j1, t0, dt, rate_hz, r_max_hz, i_ref, flag):
+    """Shot-noise events of one interval by thinning: candidates at the darkest rate r_max over
+    every pixel, each kept with probability rate(I) / r_max, rate(I) = rate_hz sqrt(i_ref / (I + eps))
+    with I + eps the mean of the two ends (j0, j1).  Flags their pixels.
+    r: (4 m,) uniform [0, 1) numbers, m ~ Poisson(r_max_hz * N * dt) the number of candidates.
+    Returns (pixel, t us relative, polarity) sorted by pixel then time."""
+    n_pix = j1.shape[0]
+    m = r.shape[0] // 4
+    pix = np.empty(m, np.int64)
+    ts = np.empty(m, np.float64)
+    pol = np.empty(m, np.uint8)
+    key = np.empty(m, np.float64)
+    n = 0
+    for c in range(m):
+        i = min(np.int64(r[c] * n_pix), n_pix - 1)
+        jm = 0.5 * (np.float64(j0[i]) + np.float64(j1[i]))
+        if r[m + c] * r_max_hz < rate_hz * math.sqrt(i_ref / jm):
+            pix[n] = i
+            f = r[2 * m + c]
+            ts[n] = t0 + f * dt
+            pol[n] = 1 if r[3 * m + c] < 0.5 else 0
+            key[n] = i + 0.999 * f
+            flag[i] = 1
+            n += 1
+    order = np.argsort(key[:n], kind="mergesort")
+    return pix[:n][order], ts[:n][order], pol[:n][order]
+
+
+@njit(cache=True)
+def advance(u1, j1, u0, j0, y0, y1, ref, c_on, c_off, drift, t_rel, hi, lo, flag_pad, flag64,
+            t0, t1, t0_us, width, k_max, i_ref, refr, shot_r, shot_rate_hz, r_max_hz, cap):
+    """One interval for every pixel (t1 > t0, or t1 == t0 without the low-pass): pass A, shot noise,
+    pass B, packing.  y1 receives the photoreceptor output at t1; shot_r: the uniform numbers of
+    shot_candidates.  Returns EVENT_DTYPE events."""
+    n_pix = u1.shape[0]
+    dt = t1 - t0
+    flag = flag_pad[:n_pix]
+    if k_max > 0.0:
+        pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, 1.0 / i_ref)
+    else:
+        pass_a_plain(u1, u0, drift, hi, lo, flag, t0, t1)
+        for i in range(n_pix):
+            y1[i] = u1[i]
+    if shot_rate_hz > 0.0 and dt > 0.0:
+        sp, st, sq = shot_candidates(shot_r, j0, j1, t0, dt, shot_rate_hz, r_max_hz, i_ref, flag)
+    else:
+        sp, st, sq = np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.uint8)
+    et, ei, ep = pass_b(flag_pad, flag64, u1, j1, u0, j0, y0, t0, t1, ref, c_on, c_off, drift, t_rel,
+                        hi, lo, k_max, i_ref, refr, sp, st, sq, cap)
+    ev = np.empty(et.shape[0], dtype=EVENT_RECORD)
+    finish_events(et, ei, ep, t0_us, width, ev["t"], ev["x"], ev["y"], ev["p"])
+    return ev
