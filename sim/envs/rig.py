@@ -273,7 +273,8 @@ class GraspRig:
         mount = spec.worldbody.add_frame(pos=list(ARM_BASE_POS_M))
         spec.attach(arm, prefix=ARM_PREFIX, frame=mount)
 
-        # LED discs: one material per LED index (its pure colour, emissive), geoms per grasp.
+        # LED discs: one material per LED index (its pure colour, emissive), four geoms per layout
+        # (placeholder positions: _place_leds moves them after the simulation; they have no physics).
         for k in range(4):
             mat = spec.add_material(name=f"led_{k}")
             mat.rgba = list(LED_COLOURS[k]) + [1.0]
@@ -284,14 +285,11 @@ class GraspRig:
         half_h = cfg.led_height_m / 2
         for which, pts in self.led_world.items():
             for k, p in enumerate(pts):
-                g = spec.worldbody.add_geom(name=f"led_{which}_{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                                            size=[cfg.led_radius_m, half_h, 0], pos=[p[0], p[1], half_h],
-                                            material=f"led_{k}", contype=0, conaffinity=0,
-                                            group=LED_GROUP[which])
-                del g
+                spec.worldbody.add_geom(name=f"led_{which}_{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                                        size=[cfg.led_radius_m, half_h, 0], pos=[p[0], p[1], half_h],
+                                        material=f"led_{k}", contype=0, conaffinity=0, group=LED_GROUP[which])
         # The object: dropped 1 mm onto the table, settles during the settle phase.
         add_object(spec, self.object, pos=tuple(self.object_pos0 + [0, 0, 0.001]), name=OBJECT_BODY)
-        self.spec = spec
         self.model = m = spec.compile()
         self.data = mujoco.MjData(m)
 
