@@ -48,8 +48,10 @@ def test_layout_reader(tiny_dataset):
     assert not set(info.object_id[tr]) & set(info.object_id[te])  # object-wise: no object on both sides
     with pytest.raises(ValueError):
         split_indices(tiny_dataset, "object_wise", 5)
-    frames = read_frames(tiny_dataset, [5, 2, 3])
-    assert np.array_equal(frames[0], read_frames(tiny_dataset, [5])[0])
+    import h5py
+    frames = read_frames(tiny_dataset, [5, 2, 3, 2])
+    with h5py.File(tiny_dataset / "dataset.h5", "r") as f:
+        assert all(np.array_equal(frames[i], f["frames/merged"][j]) for i, j in enumerate([5, 2, 3, 2]))
 
 
 def test_positive_corners_takes_good_multi_and_single():

@@ -99,15 +99,16 @@ def read_positives(dataset_dir, indices, source: str = "tracked") -> list:
 def read_frames(dataset_dir, indices) -> np.ndarray:
     """(K, H, W, 3) uint8 merged frames for ``indices`` (any order)."""
     idx = np.asarray(indices, dtype=np.int64)
-    order = np.argsort(idx)
+    block = 256
     with h5py.File(_h5(dataset_dir), "r") as f:
         d = f["frames/merged"]
         out = np.empty((len(idx),) + d.shape[1:], np.uint8)
-        # One bulk read over the covering range is far faster than fancy indexing on chunked data.
-        for s in range(0, len(idx), 512):
-            sel = idx[order[s:s + 512]]
-            block = d[int(sel[0]):int(sel[-1]) + 1]
-            out[order[s:s + 512]] = block[sel - sel[0]]
+        # Slab reads of the 256-frame blocks that hold any wanted frame: much faster than fancy indexing
+        # on per-frame chunks, and never more than one pass over the file.
+        for b in np.unique(idx // block):
+            want = np.flatnonzero(idx // block == b)
+            slab = d[int(b * block):int(min((b + 1) * block, d.shape[0]))]
+            out[want] = slab[idx[want] - b * block]
     return out
 
 
