@@ -6,7 +6,7 @@ import numbers
 
 import numpy as np
 
-from evgrasp.emulator.kernels import TWO_PI, advance, bad_bits_max
+from evgrasp.emulator.kernels import TWO_PI, add_eps_checked, advance
 from evgrasp.emulator.params import DVSParams
 from evgrasp.events import EVENT_DTYPE, empty_events
 
@@ -129,12 +129,12 @@ class DVSEmulator:
         frame = self._check_frame(frame, "frame")
         flat = np.ascontiguousarray(frame).reshape(-1)
         ubits, inf_bits, neg_zero = _BITS[flat.dtype.itemsize]
-        if bad_bits_max(flat.view(ubits), neg_zero) >= inf_bits:
+        j = np.empty_like(flat)
+        if add_eps_checked(flat, flat.view(ubits), neg_zero, flat.dtype.type(self.params.eps), j) >= inf_bits:
             raise ValueError(
                 f"frame intensities must be finite and >= 0 (got min {np.min(flat)}, max {np.max(flat)}); "
                 "clip or fix the render"
             )
-        j = flat + flat.dtype.type(self.params.eps)
         return self._advance(t_us, np.log(j), j)
 
     def feed_log(self, t_us: int, log_frame: np.ndarray) -> np.ndarray:

@@ -102,11 +102,13 @@ def _exp_neg(x):
 
 
 @njit(cache=True)
-def bad_bits_max(bits, neg_zero):
-    """Largest bit pattern of a float frame viewed as unsigned ints, -0.0 counted as 0: it is
-    >= the pattern of +inf exactly when some value is negative, infinite or NaN (one pass)."""
+def add_eps_checked(frame, bits, neg_zero, eps, out):
+    """out = frame + eps, and the largest bit pattern of frame viewed as unsigned ints (bits), -0.0
+    counted as 0: it is >= the pattern of +inf exactly when some value is negative, infinite or
+    NaN.  One pass."""
     m = bits.dtype.type(0)
-    for i in range(bits.shape[0]):
+    for i in range(frame.shape[0]):
+        out[i] = frame[i] + eps
         b = bits[i]
         b = b if b != neg_zero else bits.dtype.type(0)
         m = max(m, b)
