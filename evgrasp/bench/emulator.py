@@ -1,6 +1,7 @@
 """Emulator benchmark: frames/s and events/s at 240x180 with every non-ideality on.
 
     python -m evgrasp.bench.emulator [--frames 2000] [--dt-us 200] [--preset davis240|ideal]
+    python -m evgrasp.bench.emulator --led      # the LED frequency-selection table (Section III-A)
 
 The scene is a typical moving one: a textured table (smooth blobs and sharp-edged patches,
 intensities 0.05-1.0) translating back and forth at 0.1 px per sample (0.5 px/ms at 200 us), plus four blinking
@@ -78,13 +79,55 @@ def run(n_frames: int = 2000, dt_us: int = 200, preset: str = "davis240", seed: 
                 events_per_wall_s=n_ev / wall, events_per_sim_s=n_ev / sim_s, sim_s=sim_s)
 
 
+def blink_intervals(period_us: int, params: DVSParams, seed: int = 0, n: int = 16, dur_us: int = 200_000,
+                    i_on: float = 3.0, i_off: float = 0.01, settle_us: int = 50_000) -> np.ndarray:
+    """Same-type transition intervals (Section III-B, eq. 2) of a static n x n patch of one LED blinking
+    at period_us (50 % duty, phase from the seed) between the rig's lit (3.0) and unlit (0.01) LED
+    intensities in bright light.  Samples at every switch (a step) and every 500 us."""
+    from evgrasp.tracking.intervals import transition_intervals
+
+    em = DVSEmulator(n, n, params, seed=seed)
+    half, phase = period_us // 2, 137 * seed
+    switches = set(range(phase, dur_us + 1, half))
+    state, chunks = None, []
+    for t in sorted(set(range(0, dur_us + 1, 500)) | switches):
+        s = ((t - phase) // half) % 2 == 0
+        if state is not None and s != state:
+            chunks.append(em.feed(t, np.full((n, n), i_on if state else i_off)))
+        chunks.append(em.feed(t, np.full((n, n), i_on if s else i_off)))
+        state = s
+    ev = np.concatenate(chunks)
+    iv = transition_intervals(ev, n, n)
+    return iv["dt_us"][iv["t"] > settle_us]
+
+
+def led_table(params: DVSParams, periods=(1500, 2000, 2500, 3000, 3800, 5000), seeds=(1, 2)):
+    """Per period: fraction of intervals within +-5 % of the period, and good intervals per pixel per
+    expected transition (2 per period)."""
+    rows = []
+    for T in periods:
+        d = np.concatenate([blink_intervals(T, params, seed) for seed in seeds])
+        good = np.abs(d - T) <= 0.05 * T
+        expected = len(seeds) * 16 * 16 * 2 * (200_000 - 50_000) / T
+        rows.append((T, float(good.mean()) if len(d) else 0.0, good.sum() / expected, float(np.median(d)) if len(d) else 0.0))
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=2000, help="number of regular samples (default 2000)")
     ap.add_argument("--dt-us", type=int, default=200, help="sample interval, us (default 200)")
     ap.add_argument("--preset", choices=("davis240", "ideal"), default="davis240")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--led", action="store_true", help="print the LED frequency-selection table instead")
     a = ap.parse_args(argv)
+    if a.led:
+        params = DVSParams.davis240() if a.preset == "davis240" else DVSParams.ideal()
+        print(f"static LED patch 16x16, lit 3.0 / unlit 0.01, preset {a.preset}, 2 seeds x 0.15 s")
+        print("  period_us  within_5%  coverage  median_interval_us")
+        for T, f, cov, med in led_table(params):
+            print(f"  {T:9d}  {f:9.3f}  {cov:8.3f}  {med:18.0f}")
+        return
     r = run(a.frames, a.dt_us, a.preset, a.seed)
     print(f"emulator {W}x{H}, preset {a.preset}, {r['samples']} samples over {r['sim_s']:.3f} sim s")
     print(f"  frames/s (wall)      {r['frames_per_s']:10.0f}")
