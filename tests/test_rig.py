@@ -355,3 +355,14 @@ def test_sample_objects_build_settle_and_stay(name):
 @pytest.mark.parametrize("name", envs.OBJECT_NAMES)
 def test_every_object_builds_settles_and_stays(name):
     _episode_ok(name)
+
+
+def test_skipping_hidden_groups_changes_no_pixel(rig):
+    """Wrist renders skip the room below the table and the arm when they cannot be seen: the
+    image equals a render with every group drawn, and no arm geom ever shows."""
+    arm_bodies = {i for i in range(rig.model.nbody) if rig.model.body(i).name.startswith("ur5/")}
+    arm_geoms = {g for g in range(rig.model.ngeom) if rig.model.geom_bodyid[g] in arm_bodies}
+    for t in np.linspace(rig.t0_us, rig.duration_us, 12).astype(np.int64):
+        np.testing.assert_array_equal(rig._render(int(t), "rgb"), rig._render(int(t), "rgb", all_groups=True))
+        seg = rig._render(int(t), "seg", all_groups=True)
+        assert not (set(np.unique(seg).tolist()) & arm_geoms)

@@ -45,17 +45,20 @@
     <!-- Overhead directional light; no specular term and no shadow (see the budget above). -->
     <light name="top" pos="0 0 2.5" dir="0 0 -1" type="directional" diffuse="0.55 0.55 0.55"
       specular="0 0 0" ambient="0 0 0" castshadow="false"/>
+    <!-- Geom groups: 0 what the wrist camera can see (table top; the object is added in group 0),
+         1 the room below the table top (floor, legs: drawn in wrist views only when the view
+         reaches past the table top), 2 the arm (never in front of the wrist camera), 4/5 LEDs. -->
     <!-- Floor 0.75 m below the table top (standard table height); 8 m x 8 m, drawn in 1 m tiles
          (a finer render grid costs more GPU/CPU time than the whole rest of the scene). -->
-    <geom name="floor" class="scene" type="plane" size="4 4 1" pos="0 0 -0.75" material="floor"/>
+    <geom name="floor" class="scene" type="plane" size="4 4 1" pos="0 0 -0.75" material="floor" group="1"/>
     <!-- Table: 1.4 m x 0.9 m top, 40 mm thick, centred under the object; the arm stands on
          its -x end. -->
     <body name="table">
       <geom name="table_top" class="scene" size="0.7 0.45 0.02" pos="-0.2 0 -0.02" material="tabletop"/>
-      <geom name="table_leg_0" class="scene" size="0.03 0.03 0.355" pos="0.44 0.39 -0.395" material="table_leg"/>
-      <geom name="table_leg_1" class="scene" size="0.03 0.03 0.355" pos="0.44 -0.39 -0.395" material="table_leg"/>
-      <geom name="table_leg_2" class="scene" size="0.03 0.03 0.355" pos="-0.84 0.39 -0.395" material="table_leg"/>
-      <geom name="table_leg_3" class="scene" size="0.03 0.03 0.355" pos="-0.84 -0.39 -0.395" material="table_leg"/>
+      <geom name="table_leg_0" class="scene" size="0.03 0.03 0.355" pos="0.44 0.39 -0.395" material="table_leg" group="1"/>
+      <geom name="table_leg_1" class="scene" size="0.03 0.03 0.355" pos="0.44 -0.39 -0.395" material="table_leg" group="1"/>
+      <geom name="table_leg_2" class="scene" size="0.03 0.03 0.355" pos="-0.84 0.39 -0.395" material="table_leg" group="1"/>
+      <geom name="table_leg_3" class="scene" size="0.03 0.03 0.355" pos="-0.84 -0.39 -0.395" material="table_leg" group="1"/>
     </body>
   </worldbody>
 </mujoco>

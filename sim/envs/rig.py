@@ -305,6 +305,9 @@ class GraspRig:
         self.cam_body = m.cam_bodyid[self.cam_id]
         self.arm_act = np.array([name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, ARM_PREFIX + a) for a in
                                  ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
+        top = name2id(mujoco.mjtObj.mjOBJ_GEOM, "table_top")
+        self.table_xy = np.stack([m.geom_pos[top, :2] - m.geom_size[top, :2],
+                                  m.geom_pos[top, :2] + m.geom_size[top, :2]])  # table-top rectangle, m
         base = name2id(mujoco.mjtObj.mjOBJ_BODY, ARM_PREFIX + "base")
         mujoco.mj_kinematics(m, self.data)
         self.arm_base_pose = _mat(self.data.xmat[base].reshape(3, 3), self.data.xpos[base])
@@ -415,6 +418,25 @@ class GraspRig:
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_camlight(self.model, d)
 
+    def _sees_below_table(self) -> bool:
+        """Whether any pixel's ray misses the table top (then the floor and legs must be drawn).
+
+        The four image-corner rays must hit the top face (z = 0) inside its rectangle: the view
+        footprint is then a convex quadrilateral inside it, every pixel shows the table top or
+        something above it, and groups 1 (room) and 2 (arm, behind the camera) can be skipped:
+        they cost ~60 % of a wrist render.
+        """
+        P = self._cam_pose()
+        W, H = self.camera.width, self.camera.height
+        uv1 = np.array([[-0.5, -0.5, 1], [W - 0.5, -0.5, 1], [-0.5, H - 0.5, 1], [W - 0.5, H - 0.5, 1]])
+        d = (np.linalg.solve(self.camera.K, uv1.T)).T @ P[:3, :3].T
+        c = P[:3, 3]
+        if c[2] <= 0 or np.any(d[:, 2] >= 0):
+            return True
+        hit = c[:2] - d[:, :2] * (c[2] / d[:, 2])[:, None]
+        (x0, y0), (x1, y1) = self.table_xy
+        return bool(np.any((hit[:, 0] < x0) | (hit[:, 0] > x1) | (hit[:, 1] < y0) | (hit[:, 1] > y1)))
+
     def _cam_pose(self) -> np.ndarray:
         d = self.data
         return _mat(d.cam_xmat[self.cam_id].reshape(3, 3) @ R_MJCAM_FROM_CV, d.cam_xpos[self.cam_id])
@@ -485,14 +507,15 @@ class GraspRig:
             self._opt = mujoco.MjvOption()
         return self._renderer
 
-    def _render(self, t_us: int, mode: str, led_state=None, active=True) -> np.ndarray:
-        """Render from the wrist camera.  mode: rgb | depth | seg.  led_state None -> all lit."""
+    def _render(self, t_us: int, mode: str, led_state=None, active=True, all_groups=False) -> np.ndarray:
+        """Render from the wrist camera.  mode: rgb | depth | seg.  led_state None -> all lit.
+        all_groups: draw the room and the arm even where they cannot be seen (reference for tests)."""
         r = self._get_renderer()
         self._set_time(t_us)
         step = self.step_at(t_us)
         which = step.leds if (step is not None and active) else None
         opt = self._opt
-        opt.geomgroup[:] = [1, 1, 1, 0, 0, 0]
+        opt.geomgroup[:] = [1, 1, 1, 0, 0, 0] if all_groups else [1, int(self._sees_below_table()), 0, 0, 0, 0]
         if which is not None:
             opt.geomgroup[LED_GROUP[which]] = 1
         opt.sitegroup[:] = 0
