@@ -30,7 +30,7 @@ import numpy as np
 
 __all__ = [
     "grasping_parallelogram", "parallelogram_to_rectangle", "lookup_cycles",
-    "HomographyParams", "homographies", "apply_homography", "register_points",
+    "HomographyParams", "homographies", "apply_homography", "register_points", "propagation_std",
     "SmoothParams", "smooth_tracks", "MultiGraspParams", "multi_grasps",
     "corner_error_px",
 ]
@@ -204,15 +204,66 @@ def apply_homography(H, pts) -> np.ndarray:
         return q[..., :2] / q[..., 2:3]
 
 
-def register_points(pts, params: HomographyParams = HomographyParams(), ref_index: int | None = None):
+def _jac(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """d(H p)/d(h11..h32) with H[2, 2] = 1: (N, 2, 8)."""
+    x, y = pts[:, 0], pts[:, 1]
+    w = H[2, 0] * x + H[2, 1] * y + 1.0
+    u = (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w
+    v = (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
+    o, z = np.ones_like(x), np.zeros_like(x)
+    ju = np.stack([x, y, o, z, z, z, -u * x, -u * y], axis=-1)
+    jv = np.stack([z, z, z, x, y, o, -v * x, -v * y], axis=-1)
+    return np.stack([ju, jv], axis=1) / w[:, None, None]
+
+
+def propagation_std(H, ref, pts, targets, sigma_px: float = 0.3, inlier_px: float = 3.0) -> np.ndarray:
+    """Predicted error (px, RMS radial) of mapping ``targets`` through each frame's homography.
+
+    First-order propagation of the tracked points' noise (σ = ``sigma_px`` per
+    coordinate) through the least-squares fit of H_k (eq. 16) to the frame's
+    inlier points: Σ_h = σ² (AᵀA)⁻¹, Σ_t = J_t Σ_h J_tᵀ.  It is large when the
+    points that fix H_k are few or lie on one side and the target is far from
+    them.  H: (C, 3, 3) reference -> frame; ref: (P, 2); pts: (C, P, 2);
+    targets: (T, 2) in the reference frame.  Returns (C, T), inf where H is NaN.
+    """
+    H = np.asarray(H, dtype=np.float64)
+    ref = np.asarray(ref, dtype=np.float64)
+    p = np.asarray(pts, dtype=np.float64)
+    tg = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    out = np.full((H.shape[0], tg.shape[0]), np.inf)
+    ref_ok = np.all(np.isfinite(ref), axis=-1)
+    for k in range(H.shape[0]):
+        if not np.all(np.isfinite(H[k])):
+            continue
+        ok = ref_ok & np.all(np.isfinite(p[k]), axis=-1)
+        if ok.sum() < 4:
+            continue
+        r = np.linalg.norm(apply_homography(H[k], ref[ok]) - p[k, ok], axis=-1)
+        src = ref[ok][r <= inlier_px]
+        if src.shape[0] < 4:
+            continue
+        A = _jac(H[k], src).reshape(-1, 8)
+        try:
+            cov = np.linalg.inv(A.T @ A) * sigma_px ** 2
+        except np.linalg.LinAlgError:
+            continue
+        J = _jac(H[k], tg)  # (T, 2, 8)
+        var = np.einsum("tij,jk,tik->t", J, cov, J)
+        out[k] = np.sqrt(np.maximum(var, 0.0))
+    return out
+
+
+def register_points(pts, params: HomographyParams = HomographyParams(), ref_index: int | None = None,
+                    sigma_px: float = 0.3):
     """Homographies of every frame from a reference frame, and the reference positions of all points.
 
     pts: (C, P, 2) tracked points of one plane (the eight LEDs), NaN where a point
     is not seen (occluded, or no tracking evidence).  ref_index: the reference
     frame (default: the first frame with the most points).  Two passes: (1)
     H_k from the points seen in both the reference and frame k; (2) points not
-    seen in the reference are placed there as the median of H_k^-1 p_k over the
-    frames that see them, and H_k is re-estimated from all points (RANSAC).
+    seen in the reference are placed there as the mean of H_k^-1 p_k over the
+    frames that see them, weighted by 1/σ_k² (σ_k from :func:`propagation_std`,
+    ``sigma_px`` the tracking noise), and H_k is re-estimated from all points (RANSAC).
     Returns (H (C, 3, 3) reference -> frame k, NaN where undetermined, identity at
     the reference; ref (P, 2) reference positions, NaN if a point is never seen;
     ref_index).  ``apply_homography(H, ref)`` then gives every point in every frame.
@@ -237,11 +288,17 @@ def register_points(pts, params: HomographyParams = HomographyParams(), ref_inde
             break
         Hinv = np.full_like(H, np.nan)
         Hinv[okH] = np.linalg.inv(H[okH])
+        new = ref.copy()
         for l in np.flatnonzero(missing):
             ks = np.flatnonzero(okH & seen[:, l])
-            if ks.size:
-                back = np.stack([apply_homography(Hinv[k], p[k, l][None])[0] for k in ks])
-                ref[l] = np.median(back, axis=0)
+            if not ks.size:
+                continue
+            back = np.stack([apply_homography(Hinv[k], p[k, l][None])[0] for k in ks])
+            guess = np.median(back, axis=0)
+            sd = propagation_std(H[ks], ref, p[ks], guess[None], sigma_px, params.ransac_px)[:, 0]
+            w = np.where(np.isfinite(sd), 1.0 / np.maximum(sd, 1e-3) ** 2, 0.0)
+            new[l] = (w[:, None] * back).sum(axis=0) / w.sum() if w.sum() > 0 else guess
+        ref = new
     return H, ref, ref_index
 
 
@@ -266,7 +323,7 @@ class SmoothParams:
     init_pos_px: float = 1.0
     init_vel_px: float = 0.5
     resample_eff: float = 0.5
-    max_gap_cycles: int | None = 25
+    max_gap_cycles: int | None = 5
 
     def __post_init__(self):
         if self.max_gap_cycles is not None and self.max_gap_cycles < 0:

@@ -33,7 +33,7 @@ import numpy as np
 
 from evgrasp.annotate import (
     MultiGraspParams, SmoothParams, apply_homography, corner_error_px, lookup_cycles, multi_grasps,
-    parallelogram_to_rectangle, register_points, smooth_tracks,
+    parallelogram_to_rectangle, propagation_std, register_points, smooth_tracks,
 )
 from evgrasp.encode import EncodeParams, LIFParams, merged_windows, window_starts
 from evgrasp.io import EpisodeFile
@@ -62,9 +62,13 @@ class DatasetParams:
     sync: the by-eye step-boundary error and motion-period error of the synchronisation
     (:class:`evgrasp.tracking.sync.SyncParams`); boundaries are drawn once per episode from the seed.
     min_evidence: a tracked LED counts as seen in a cycle when its particles' temporal evidence is at
-    least this multiple of the tracker's reselection threshold Th_l (eq. 9); an occluded marker keeps a
-    stale estimate with little evidence (on twin episodes: visible cycles >= ~12 Th_l, 5th percentile;
-    occluded ones ~1 Th_l, median).
+    least this fraction of that marker's 90th-percentile evidence over the step (and above Th_l, eq. 9).
+    An occluded marker keeps a stale estimate with little evidence (twin episodes: visible cycles at
+    >= ~0.5 of the 90th percentile, 5th percentile; occluded ones ~0.05, median).
+    track_sigma_px: the tracked LEDs' noise per coordinate (twin episodes: median error 0.15-0.3 px
+    on visible cycles), propagated through each homography (:func:`evgrasp.annotate.propagation_std`).
+    max_std_px: a recovered LED or a propagated grasp corner whose predicted error exceeds this is
+    left NaN (an occluded half of the layout leaves the homography poorly constrained there).
     smooth_leds: particle-filter smoothing of each LED step's tracked trajectories, on the
     tracker's own 1 ms time base, before they are mapped onto the object-only steps (it
     also bridges dropouts of up to ``max_gap_cycles``); None keeps the raw tracks.
@@ -80,7 +84,9 @@ class DatasetParams:
     track_method: str = "smp"
     tracker: TrackerParams | None = None
     sync: SyncParams = SyncParams()
-    min_evidence: float = 10.0
+    min_evidence: float = 0.3
+    track_sigma_px: float = 0.3
+    max_std_px: float = 1.5
     smooth_leds: SmoothParams | None = SmoothParams()
     multi: MultiGraspParams = MultiGraspParams(smooth_leds=None)
     k_folds: int = 5
@@ -91,7 +97,9 @@ class DatasetParams:
         if self.track_method not in ("smp", "pf"):
             raise ValueError(f"track_method must be 'smp' or 'pf', got {self.track_method!r}")
         if not self.min_evidence >= 0:
-            raise ValueError(f"min_evidence must be >= 0 (a multiple of the reselection threshold), got {self.min_evidence}")
+            raise ValueError(f"min_evidence must be >= 0 (a fraction of the strong-evidence level), got {self.min_evidence}")
+        if not (self.track_sigma_px > 0 and self.max_std_px > 0):
+            raise ValueError("track_sigma_px and max_std_px must be positive pixels")
         if int(self.k_folds) < 2:
             raise ValueError(f"k_folds must be at least 2 (one fold is the test set), got {self.k_folds}")
 
@@ -198,14 +206,15 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
         # 1) track the LEDs of each LED step (Section III)
         tracked, smoothed = {}, {}
         tparams = params.tracker or TrackerParams()
-        th = tparams.reselect_thresholds(periods)
+        th = tparams.reselect_thresholds(periods)  # Th_l, eq. (9): below it the tracker itself reselects
         for k, (layout, s) in enumerate(sorted(led_steps.items())):
             ev = ep.events(s.t_start_us, s.t_end_us)
             r = run_tracker(ev, periods, params.track_method, tparams, seed=track_seed + k,
                             width=W, height=H, t0_us=s.t_start_us, t1_us=s.t_end_us)
             tracked[layout] = (r.t_us, r.xy)
             # a marker without evidence (occluded, out of view) keeps a stale estimate: drop it
-            xy = np.where((r.evidence >= params.min_evidence * th)[..., None], r.xy, np.nan)
+            strong = np.percentile(r.evidence, 90, axis=0) if len(r.t_us) else np.zeros(len(periods))
+            xy = np.where((r.evidence >= np.maximum(params.min_evidence * strong, th))[..., None], r.xy, np.nan)
             smoothed[layout] = (r.t_us, xy if params.smooth_leds is None else
                                 smooth_tracks(xy, params.smooth_leds, seed=track_seed + 10 + k))
         out = {k: [] for k in ("frames/merged", "frames/t0_us", "frames/t1_us", "frames/lighting")}
@@ -226,13 +235,16 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
                 for dst, src in ((leds, smoothed), (leds_raw, tracked)):
                     tc, xy = src[layout]
                     dst[layout] = lookup_cycles(tc, xy, t_led)
+            G = gt_grasps.shape[1]
             # 3) the eight LEDs on one time base, registered to a reference frame by homographies (eq. 16);
             #    LEDs not seen in a cycle are recovered through that cycle's homography
             led8 = np.concatenate([leds["good"], leds["bad"]], axis=1)
             led8_raw = np.concatenate([leds_raw["good"], leds_raw["bad"]], axis=1)
-            Hk, ref8, r = register_points(led8, params.multi.homography)
+            Hk, ref8, r = register_points(led8, params.multi.homography, sigma_px=params.track_sigma_px)
             filled = apply_homography(Hk, ref8)
-            led8_lab = np.where(np.isfinite(filled), filled, led8)
+            sd8 = propagation_std(Hk, ref8, led8, ref8, params.track_sigma_px, params.multi.homography.ransac_px)
+            filled[~(sd8 <= params.max_std_px)] = np.nan
+            led8_lab = np.where(np.isfinite(led8), led8, filled)  # seen LEDs as tracked, the others recovered
             # 4) single grasps: tracked and ground truth, reshaped (Section IV-B)
             single = {"tracked": {}, "gt": {}}
             for li, layout in enumerate(("good", "bad")):
@@ -242,7 +254,11 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             # 5) multi-grasps: the reference frame's grasp candidates (GT, the manual annotation's role)
             #    carried to every cycle
             G = gt_grasps.shape[1]
-            quad = apply_homography(Hk, gt_grasps[gi[r]])
+            g0 = gt_grasps[gi[r]]
+            quad = apply_homography(Hk, g0)
+            sdq = propagation_std(Hk, ref8, led8, g0.reshape(-1, 2), params.track_sigma_px,
+                                  params.multi.homography.ransac_px).reshape(len(t_cyc), G, 4)
+            quad[~np.all(sdq <= params.max_std_px, axis=-1)] = np.nan
             if params.multi.smooth_grasps is not None:
                 quad = smooth_tracks(quad.reshape(len(t_cyc), -1, 2), params.multi.smooth_grasps,
                                      multi_seed + si).reshape(quad.shape)

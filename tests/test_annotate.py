@@ -165,13 +165,13 @@ def test_smoothing_reduces_noise_and_bridges_gaps():
     true = np.stack([120 + 30 * np.sin(t / 400), 90 + 20 * np.cos(t / 300)], -1)[:, None, :].repeat(4, 1)
     z = true + rng.normal(0, 1.0, true.shape)
     z[1000:1030, 2] = np.nan
-    s = smooth_tracks(z, SmoothParams(), seed=0)
+    s = smooth_tracks(z, SmoothParams(max_gap_cycles=40), seed=0)
     assert np.isfinite(s).all()
     raw = np.sqrt(np.nanmean((z[200:] - true[200:]) ** 2))
     sm = np.sqrt(np.mean((s[200:] - true[200:]) ** 2))
     assert sm < 0.7 * raw
     assert np.abs(s[1000:1030, 2] - true[1000:1030, 2]).max() < 3.0
-    np.testing.assert_array_equal(s, smooth_tracks(z, SmoothParams(), seed=0))  # seeded
+    np.testing.assert_array_equal(s, smooth_tracks(z, SmoothParams(max_gap_cycles=40), seed=0))  # seeded
 
 
 def test_multi_grasps_follow_a_moving_plane():
@@ -246,3 +246,23 @@ def test_register_points_recovers_occluded_points():
     err = np.linalg.norm(filled - true, axis=-1)
     # points never seen with the others are extrapolated through H: a few times the input noise
     assert np.nanmedian(err) < 0.3 and np.nanpercentile(err, 95) < 1.5
+
+
+def test_propagation_std_matches_monte_carlo():
+    from evgrasp.annotate import propagation_std
+    rng = np.random.default_rng(12)
+    H = _rand_homography(rng)
+    src = _two_layouts(rng)[[0, 1, 2, 4, 5]]  # five points, mostly on one side
+    targets = np.array([src.mean(0), src.mean(0) + [60.0, 40.0], [20.0, 160.0]])
+    sd = propagation_std(H[None], src, apply_homography(H, src)[None], targets, sigma_px=0.3)[0]
+    # brute force: refit H on noisy copies and look at where the targets land
+    import cv2
+    land = []
+    for _ in range(400):
+        dst = apply_homography(H, src) + rng.normal(0, 0.3, src.shape)
+        Hn, _ = cv2.findHomography(src, dst, 0)
+        land.append(apply_homography(Hn, targets))
+    land = np.array(land)
+    mc = np.sqrt(np.mean(np.sum((land - apply_homography(H, targets)) ** 2, axis=-1), axis=0))
+    np.testing.assert_allclose(sd, mc, rtol=0.25)
+    assert sd[0] < sd[1] < sd[2]  # far from the points that fix H, the prediction is worse
