@@ -371,3 +371,13 @@ def test_led_3000us_within_5_percent_and_1500us_degrades():
         good[T] = np.mean(np.abs(d - T) <= 0.05 * T)
     assert good[3000] >= 0.9
     assert good[1500] < good[3000] - 0.1
+
+
+def test_led_period_sweep_matches_paper_trend():
+    """Fig. 4's trend over the paper's trial periods: 1500 and 2000 us degrade, 2500 us and up do not."""
+    good = {}
+    for T in (1500, 2000, 2500, 3000, 3800, 5000):
+        d = np.concatenate([_blink(T, seed) for seed in (1, 2, 3)])
+        good[T] = np.mean(np.abs(d - T) <= 0.05 * T)
+    assert all(good[T] >= 0.9 for T in (2500, 3000, 3800, 5000)), good
+    assert good[1500] < 0.85 and good[2000] < 0.9, good
