@@ -26,6 +26,7 @@ import numpy as np
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 import mujoco
+import numba
 
 from evgrasp.camera import DAVIS240, R_MJCAM_FROM_CV, CameraModel, project
 from evgrasp.markers import DEFAULT_PERIODS_US, check_periods, led_on
@@ -169,7 +170,7 @@ _SRGB_TO_LINEAR = np.where(_c <= 0.04045, _c / 12.92, ((_c + 0.055) / 1.055) ** 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 _LUT = (_SRGB_TO_LINEAR[:, None] * _LUMA[None, :]).astype(np.float32)  # (256, 3)
 del _c
-_LED_CODES = (LED_COLOURS[:, 0] + 2 * LED_COLOURS[:, 1] + 4 * LED_COLOURS[:, 2]).astype(int)
+_LED_RGB = (LED_COLOURS * 255).astype(np.uint8)  # (4, 3) 8-bit colour of each lit LED
 
 
 def rgb_to_intensity(rgb: np.ndarray, scale: float, led_on: np.ndarray, led_dark: float):
@@ -181,26 +182,34 @@ def rgb_to_intensity(rgb: np.ndarray, scale: float, led_on: np.ndarray, led_dark
     material is black, the ambient light is > 0) -> led_dark.
     Returns (intensity (H, W) float32, led_id (H, W) int8).
     """
-    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    y = _LUT[r, 0]
-    y += _LUT[g, 1]
-    y += _LUT[b, 2]
-    y *= np.float32(scale)
-    led_id = np.full(rgb.shape[:2], -1, dtype=np.int8)
-    r255, g255, b255 = r == 255, g == 255, b == 255
-    sat = r255 | g255 | b255
-    if sat.any():
-        idx = np.flatnonzero(sat)
-        px = rgb.reshape(-1, 3)[idx]
-        pure = np.all((px == 0) | (px == 255), axis=-1)
-        code = (px[:, 0] == 255) * 1 + (px[:, 1] == 255) * 2 + (px[:, 2] == 255) * 4
-        lid, yf = led_id.reshape(-1), y.reshape(-1)
-        for k, c in enumerate(_LED_CODES):
-            sel = idx[pure & (code == c)]
-            lid[sel] = k
-            yf[sel] = led_on[k]
-    y[(r == 0) & (g == 0) & (b == 0)] = np.float32(led_dark)
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    y = np.empty(rgb.shape[:2], dtype=np.float32)
+    led_id = np.empty(rgb.shape[:2], dtype=np.int8)
+    _convert(rgb, _LUT, np.float32(scale), np.asarray(led_on, dtype=np.float32), np.float32(led_dark),
+             _LED_RGB, y, led_id)
     return y, led_id
+
+
+@numba.njit(cache=True, nogil=True)
+def _convert(rgb, lut, scale, led_val, dark, led_rgb, y, led_id):  # pragma: no cover - numba
+    """One pass of rgb_to_intensity (see there)."""
+    H, W = y.shape
+    for i in range(H):
+        for j in range(W):
+            r, g, b = rgb[i, j, 0], rgb[i, j, 1], rgb[i, j, 2]
+            led_id[i, j] = -1
+            if r == 0 and g == 0 and b == 0:
+                y[i, j] = dark
+                continue
+            if r == 255 or g == 255 or b == 255:
+                for k in range(led_rgb.shape[0]):
+                    if r == led_rgb[k, 0] and g == led_rgb[k, 1] and b == led_rgb[k, 2]:
+                        led_id[i, j] = k
+                        break
+            if led_id[i, j] >= 0:
+                y[i, j] = led_val[led_id[i, j]]
+            else:
+                y[i, j] = (lut[r, 0] + lut[g, 1] + lut[b, 2]) * scale
 
 
 def _mat(R, p):
@@ -551,9 +560,7 @@ class GraspRig:
         t_us = int(t_us)
         rgb = self._render(t_us, "rgb")
         on, off = self._led_values(t_us)
-        y, led_id = rgb_to_intensity(rgb, self.scale_at(t_us), on, off[0])
-        for k in range(4):
-            y[led_id == k] = off[k]
+        y, led_id = rgb_to_intensity(rgb, self.scale_at(t_us), off, off[0])  # LED pixels -> dark value
         return Layers(base=y, led_id=led_id, led_on=on, led_off=off)
 
     def intensity(self, t_us: int, led_state=None) -> np.ndarray:
