@@ -14,13 +14,13 @@ import numpy as np
 from sim.envs import GraspRig, RigConfig, compose
 
 
-def _per_call(fn, ts, repeat=1):
-    fn(int(ts[0]))  # warm-up (GL context, buffers)
-    t = time.perf_counter()
-    for _ in range(repeat):
-        for x in ts:
-            fn(int(x))
-    return (time.perf_counter() - t) / (repeat * len(ts))
+def _per_call(fn, ts):
+    """-> (wall s, CPU s of this process incl. the GL rasteriser threads) per call."""
+    fn(int(ts[0]))  # warm-up (GL context, buffers, numba)
+    t, c = time.perf_counter(), time.process_time()
+    for x in ts:
+        fn(int(x))
+    return (time.perf_counter() - t) / len(ts), (time.process_time() - c) / len(ts)
 
 
 def main(argv=None):
@@ -52,22 +52,19 @@ def main(argv=None):
     }
     res = {k: _per_call(f, ts) for k, f in rows.items()}
     L = rig.layers(int(ts[0]))
-    states = rng.random((a.frames, 4)) < 0.5
-    t = time.perf_counter()
-    for s in states:
-        compose(L, s)
-    res["compose (LED switch frame)"] = (time.perf_counter() - t) / a.frames
+    states = rng.random((len(ts), 4)) < 0.5
+    res["compose (LED switch frame)"] = _per_call(lambda x: compose(L, states[x % len(ts)]), np.arange(len(ts)))
     gt_t = np.arange(led.t_start_us, led.t_start_us + 1000 * a.frames, 1000)
-    t = time.perf_counter()
-    rig.ground_truth(gt_t)
-    res["ground truth (per 1 ms sample)"] = (time.perf_counter() - t) / len(gt_t)
-    for k, v in res.items():
-        print(f"{k:38s} {v * 1e3:8.3f} ms")
+    w, c = _per_call(lambda x: rig.ground_truth(gt_t), [0])
+    res["ground truth (per 1 ms sample)"] = (w / len(gt_t), c / len(gt_t))
+    print(f"{'per call':38s} {'wall ms':>8s} {'CPU ms':>8s}")
+    for k, (w, c) in res.items():
+        print(f"{k:38s} {w * 1e3:8.3f} {c * 1e3:8.3f}")
     phys_s = step_us * 1e-6 * (1000 / rig.dt_us)  # physics time per simulated ms
     for k in ("render RGB", "render depth", "render segmentation", "layers (RGB + intensity + LED ids)"):
-        tot = phys_s + res[k]
+        tot = phys_s + res[k][0]
         print(f"one simulated ms + one {k.split(' (')[0].replace('render ', '')} frame: {tot * 1e3:.2f} ms wall, "
-              f"physics {100 * phys_s / tot:.1f} %, rendering {100 * res[k] / tot:.1f} %")
+              f"physics {100 * phys_s / tot:.1f} %, rendering {100 * res[k][0] / tot:.1f} %")
     rig.close()
 
 
