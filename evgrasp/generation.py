@@ -185,7 +185,7 @@ def generate(cfg: RunConfig, out_dir, *, overwrite: bool = False, workers: int =
     results = []
     sim_total_ms = sum(_expected_ms(cfg, e) for e in todo)
     bar = tqdm(total=round(sim_total_ms), unit="sim-ms", desc=f"{len(todo)} episodes", dynamic_ncols=True,
-               disable=None)
+               disable=False)
     events_seen = [0]
 
     def on_done(res):

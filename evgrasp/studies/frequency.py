@@ -53,7 +53,7 @@ def led_intervals(events, gt_t_us, led_px, width, height, radius_px: float = 2.0
     return out
 
 
-def run_trial(periods_us, moving: bool, *, object_name: str = "box_00", seed: int = 0,
+def run_trial(periods_us, moving: bool, *, object_name: str = "torus_00", seed: int = 0,
               dvs: DVSParams | None = None, motion_period_s: float = 2.0) -> dict:
     """Record the led_good step of one rig and return the intervals at each LED."""
     from sim.envs import GraspRig, RigConfig
@@ -102,7 +102,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="docs/figures/frequency_selection.png")
     ap.add_argument("--json", default="docs/frequency_selection.json")
-    ap.add_argument("--object", default="box_00")
+    ap.add_argument("--object", default="torus_00", help="a low object: from straight above, a tall one hides LEDs next to its walls")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--motion-period-s", type=float, default=2.0)
     ap.add_argument("--trials", nargs="+", default=list(TRIALS), choices=list(TRIALS))
