@@ -153,3 +153,21 @@ def test_params_validation():
         track(empty_events(), DEFAULT_PERIODS_US, method="kalman", t0_us=0, t1_us=1)
     with pytest.raises(ValueError):
         track(empty_events(), (3000, 3000, 4400, 5000), t0_us=0, t1_us=1)
+
+
+def test_evidence_gate_reports_hidden_marker_as_nan():
+    # Marker 0 hidden for 100-200 ms among noise: the paper's filter still reports it somewhere (on stray
+    # intervals); with min_evidence_frac it reports NaN there and keeps the visible markers.
+    def centres(t):
+        c = np.broadcast_to(CORNERS, (len(t), 4, 2)).copy()
+        c[(np.asarray(t) >= 100_000) & (np.asarray(t) < 200_000), 0] = np.nan
+        return c
+
+    ev, _ = synthetic_leds(300_000, centres, noise_hz=60.0, rng=6)
+    plain = run_tracker(ev, DEFAULT_PERIODS_US, "smp", seed=0)
+    gated = run_tracker(ev, DEFAULT_PERIODS_US, "smp", TrackerParams(min_evidence_frac=1.0), seed=0)
+    gone = (plain.t_us >= 115_000) & (plain.t_us < 195_000)
+    assert np.mean(np.isfinite(plain.xy[gone, 0, 0])) > 0.5
+    assert np.all(np.isnan(gated.xy[gone, 0, 0]))
+    seen = plain.t_us >= 10_000
+    assert np.all(np.linalg.norm(gated.xy[seen, 1:] - CORNERS[1:], axis=2) < 1.0)

@@ -410,6 +410,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="filter seed (and noise/boundary-pick seed)")
     ap.add_argument("--plots", type=int, default=2, help="trials that get trail and overlay plots")
     ap.add_argument("--pick-sigma-ms", type=float, default=20.0, help="by-eye step-boundary error σ (ms)")
+    ap.add_argument("--min-evidence-frac", type=float, default=0.0,
+                    help="TrackerParams.min_evidence_frac for both filters (0 = the paper's filters)")
     ap.add_argument("--period-error-us", type=float, default=0.0,
                     help="error of the motion period used by eq. (1) against the arm's true one (µs)")
     args = ap.parse_args(argv)
@@ -426,6 +428,7 @@ def main(argv=None) -> int:
         sources, what = _episode_trials(files, args.trials, args.pick_sigma_ms, rng, args.period_error_us), \
             f"{len(files)} episode files"
     noise_levels = [float(v) for v in args.noise_hz.split(",")]
+    tracker = TrackerParams(min_evidence_frac=args.min_evidence_frac)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     trials, plotted = [], 0
@@ -436,7 +439,7 @@ def main(argv=None) -> int:
             if noise > 0:
                 ev = add_background_noise(ev, noise, src["t0_us"], src["t1_us"], src["width"], src["height"], rng)
             metrics, results = evaluate_trial(ev, src["periods_us"], src["t0_us"], src["t1_us"], gt_t, gt_px, gt_vis,
-                                              src["width"], src["height"], seed=args.seed)
+                                              src["width"], src["height"], seed=args.seed, params=tracker)
             rec = {k: src.get(k) for k in ("trial", "episode", "step", "leds", "lighting", "sync", "info")}
             rec.update(noise_hz=noise, events=int(len(ev)), methods=metrics)
             trials.append(rec)
@@ -450,7 +453,7 @@ def main(argv=None) -> int:
                 plot_overlays(out / f"overlay_{src['tag']}.png", ev, results, t_us, gt_t, gt_px, gt_vis,
                               src["width"], src["height"], title=f"{src['tag']}: yellow SMP, red PF, green ground truth")
                 plotted += 1
-    report = {"params": {"tracker": dataclasses.asdict(TrackerParams()), "eval": dataclasses.asdict(EvalParams()),
+    report = {"params": {"tracker": dataclasses.asdict(tracker), "eval": dataclasses.asdict(EvalParams()),
                          "pick_sigma_ms": args.pick_sigma_ms, "seed": args.seed, "source": what},
               "paper": PAPER, "groups": {}, "trials": trials}
     n_trials = len(trials) // len(noise_levels)

@@ -52,6 +52,10 @@ class TrackerParams:
     # Added to ΣT's diagonal (px²): the variance of a position uniform within one pixel, so a set that
     # sits on a single pixel still has a proper Gaussian in eq. (10).
     spatial_reg_px2: float = 1.0 / 12.0
+    # Not in the paper (0 = the paper's filter, which always reports): report NaN for a cycle whose particles'
+    # mean evidence, after reselection, is below this many intervals at the triangle peak.  A hidden marker's
+    # set otherwise sits on stray intervals, often on another marker (a "tracked together" failure).
+    min_evidence_frac: float = 0.0
 
     def __post_init__(self):
         if int(self.n_particles) < 1:
@@ -68,6 +72,8 @@ class TrackerParams:
             raise ValueError(f"alpha must be >= 0, got {self.alpha}")
         if not 0.0 <= self.th_eff <= 1.0:
             raise ValueError(f"th_eff must be in [0, 1], got {self.th_eff}")
+        if self.min_evidence_frac < 0:
+            raise ValueError(f"min_evidence_frac must be >= 0, got {self.min_evidence_frac}")
         if self.spatial_reg_px2 <= 0:
             raise ValueError(f"spatial_reg_px2 must be > 0, got {self.spatial_reg_px2}")
 
@@ -75,10 +81,13 @@ class TrackerParams:
         """σ_l of each marker's interval distribution (eq. 8), µs."""
         return self.sigma_frac * np.asarray(periods_us, dtype=np.float64)
 
+    def peak_evidence(self, periods_us) -> np.ndarray:
+        """ET of one interval exactly at the period (the triangle's height), per µs."""
+        return 1.0 / (TRIANGLE_HALF_BASE_SIGMA * self.sigmas_us(periods_us))
+
     def reselect_thresholds(self, periods_us) -> np.ndarray:
         """Th_l of eq. (9), in ET units (per µs)."""
-        peak = 1.0 / (TRIANGLE_HALF_BASE_SIGMA * self.sigmas_us(periods_us))
-        return self.reselect_frac * self.n_particles * peak
+        return self.reselect_frac * self.n_particles * self.peak_evidence(periods_us)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,7 +137,7 @@ def _systematic(w, n_out, u0):
 
 # Reassociation lets LLVM vectorise the sums; no 'nnan'/'ninf', the NaN outputs and checks stay exact.
 @numba.njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
-def _run(iv_t, iv_pix, iv_dt, ev_t, ev_pix, t_ends, window_us, width, height, mus, sigmas, th, sigma_walk,
+def _run(iv_t, iv_pix, iv_dt, ev_t, ev_pix, t_ends, window_us, width, height, mus, sigmas, th, min_ev, sigma_walk,
          alpha, use_spatial, th_eff, min_events, reg, px, py, w, rng, out_xy, out_resel, out_neff, out_evsum):
     n_led, n_part = px.shape
     n_pix = width * height
@@ -196,6 +205,7 @@ def _run(iv_t, iv_pix, iv_dt, ev_t, ev_pix, t_ends, window_us, width, height, mu
                 out_xy[k, l, 1] = np.nan
                 out_neff[k, l] = np.nan
                 continue
+            weak = s < min_ev[l]  # reported as NaN, the filter still runs
             inv_s = 1.0 / s
             scale = 0.0
             if use_spatial:  # eq. (10): Gaussian of the ET-weighted particle mean and covariance
@@ -263,6 +273,9 @@ def _run(iv_t, iv_pix, iv_dt, ev_t, ev_pix, t_ends, window_us, width, height, mu
                     wl[j] *= inv
                 out_xy[k, l, 0] = swx * inv
                 out_xy[k, l, 1] = swy * inv
+            if weak:
+                out_xy[k, l, 0] = np.nan
+                out_xy[k, l, 1] = np.nan
 
 
 def run_tracker(events, periods_us, method="smp", params=None, seed=0, width=240, height=180, t0_us=None,
@@ -308,7 +321,8 @@ def run_tracker(events, periods_us, method="smp", params=None, seed=0, width=240
     _run(np.ascontiguousarray(iv["t"]), iv["y"].astype(np.int64) * width + iv["x"],
          np.ascontiguousarray(iv["dt_us"]).astype(np.float64), np.ascontiguousarray(ev["t"]),
          ev["y"].astype(np.int64) * width + ev["x"], t_ends, float(window_us), int(width), int(height), periods,
-         params.sigmas_us(periods), params.reselect_thresholds(periods), float(params.walk_sigma_px),
+         params.sigmas_us(periods), params.reselect_thresholds(periods),
+         params.min_evidence_frac * n_part * params.peak_evidence(periods), float(params.walk_sigma_px),
          float(params.alpha), method == "smp", float(params.th_eff), int(params.min_events),
          float(params.spatial_reg_px2), px, py, w, rng, out_xy, out_resel, out_neff, out_evsum)
     t_rep = t_ends - window_us // 2 - int(round(periods.mean() / 2))
