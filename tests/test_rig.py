@@ -20,8 +20,11 @@ def rig():
 
 
 def test_public_api():
-    for name in envs.__all__:
-        assert hasattr(envs, name), name
+    from sim.envs import motion, rig as rig_module
+
+    for mod in (envs, rig_module, motion):
+        for name in mod.__all__:
+            assert hasattr(mod, name), (mod.__name__, name)
 
 
 def _led_times(rig, n_per_step=6):
@@ -366,3 +369,18 @@ def test_skipping_hidden_groups_changes_no_pixel(rig):
         np.testing.assert_array_equal(rig._render(int(t), "rgb"), rig._render(int(t), "rgb", all_groups=True))
         seg = rig._render(int(t), "seg", all_groups=True)
         assert not (set(np.unique(seg).tolist()) & arm_geoms)
+
+
+def test_black_object_is_not_mistaken_for_an_unlit_led(monkeypatch):
+    """An object coloured pure black still renders > 0 (colour floor), so only LEDs map to led_off."""
+    import sim.envs.rig as rig_module
+    from sim.envs.objects import get_object
+
+    black = lambda *a, **k: dataclasses.replace(get_object(*a, **k), rgba=(0.0, 0.0, 0.0, 1.0))  # noqa: E731
+    monkeypatch.setattr(rig_module, "get_object", black)
+    r = GraspRig(RigConfig.smoke(object_name="box_01"), seed=0)
+    g = mujoco.mj_name2id(r.model, mujoco.mjtObj.mjOBJ_GEOM, "object_geom")
+    t = r.steps[2].t_start_us
+    seg, img = r.render_segmentation(t), r.render_rgb(t)
+    assert (seg == g).sum() > 100 and img[seg == g].reshape(-1, 3).sum(-1).min() > 0
+    assert not np.any(r.intensity(t)[seg == g] == np.float32(r.config.led_off_luminance * r.config.dark_scale))

@@ -49,6 +49,7 @@ STEP_NAMES = ("led_good", "led_bad", "object_dark", "object_bright")  # Section 
 # (no scene pixel reaches 1.0 in any channel; see scene.xml's light budget).
 LED_COLOURS = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0]], dtype=np.float64)
 LED_GROUP = {"good": 4, "bad": 5}  # MuJoCo geom groups; 0-2 scene/visual, 3 collision
+MIN_SCENE_RGB = 0.02  # x ambient 0.3 x 255 = 1.5: every scene pixel >= 1 in some channel
 ARM_BASE_POS_M = (-0.45, 0.0, 0.0)  # arm base on the table, 0.45 m behind the object
 # Arm seed pose for IK (radians): elbow up above the shoulder, forearm level, tool pointing
 # down over the object; the IK branch the motion stays on.
@@ -311,6 +312,12 @@ class GraspRig:
         self.led_geom = {w: np.array([name2id(mujoco.mjtObj.mjOBJ_GEOM, f"led_{w}_{k}") for k in range(4)])
                          for w in LED_GROUP}
         self.led_mat = np.array([name2id(mujoco.mjtObj.mjOBJ_MATERIAL, f"led_{k}") for k in range(4)])
+        # Scene colours >= MIN_SCENE_RGB: with the ambient light no scene pixel is pure black, the
+        # colour that marks an unlit LED (see rgb_to_intensity).
+        others = np.setdiff1d(np.arange(m.ngeom), np.concatenate(list(self.led_geom.values())))
+        m.geom_rgba[others, :3] = np.maximum(m.geom_rgba[others, :3], MIN_SCENE_RGB)
+        mats = np.setdiff1d(np.arange(m.nmat), self.led_mat)
+        m.mat_rgba[mats, :3] = np.maximum(m.mat_rgba[mats, :3], MIN_SCENE_RGB)
         self.cam_body = m.cam_bodyid[self.cam_id]
         self.arm_act = np.array([name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, ARM_PREFIX + a) for a in
                                  ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
