@@ -384,3 +384,17 @@ def test_black_object_is_not_mistaken_for_an_unlit_led(monkeypatch):
     seg, img = r.render_segmentation(t), r.render_rgb(t)
     assert (seg == g).sum() > 100 and img[seg == g].reshape(-1, 3).sum(-1).min() > 0
     assert not np.any(r.intensity(t)[seg == g] == np.float32(r.config.led_off_luminance * r.config.dark_scale))
+
+
+def test_arm_scene_compiles_and_holds_its_pose_without_warnings():
+    """Menagerie-style model test: the arm's own scene steps 1 s from its home key without
+    warnings, and the servos hold the pose."""
+    from sim.envs.rig import ASSETS
+
+    m = mujoco.MjModel.from_xml_path(str(ASSETS / "ur5" / "scene.xml"))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    for _ in range(1000):
+        mujoco.mj_step(m, d)
+    assert all(w.number == 0 for w in d.warning)
+    np.testing.assert_allclose(d.qpos, m.key_qpos[0], atol=2e-3)

@@ -53,7 +53,7 @@ MIN_SCENE_RGB = 0.02  # x ambient 0.3 x 255 = 1.5: every scene pixel >= 1 in som
 ARM_BASE_POS_M = (-0.45, 0.0, 0.0)  # arm base on the table, 0.45 m behind the object
 # Arm seed pose for IK (radians): elbow up above the shoulder, forearm level, tool pointing
 # down over the object; the IK branch the motion stays on.
-Q_SEED = np.array([0.14, -1.5, -1.53, -2.27, 0.25, -0.97])
+Q_SEED = np.array([0.14, -1.45, -1.7, -1.52, 1.78, -1.42])
 
 
 @dataclasses.dataclass(frozen=True)
