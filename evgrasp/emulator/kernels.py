@@ -44,19 +44,18 @@ def _w(tau, u0, s, k, B, filt, d, t0):
 
 
 @njit(cache=True)
-def _solve(lo, hi, target, up, u0, s, k, B, filt, d, t0):
-    """Time tau in [lo, hi] where the monotone w crosses target (up: rising)."""
+def _solve(lo, hi, wlo, whi, target, up, u0, s, k, B, filt, d, t0):
+    """Time tau in [lo, hi] where the monotone w (w(lo) = wlo, w(hi) = whi) crosses target (up: rising).
+    Exact for the linear case; else Newton from the secant guess, kept inside the bracket, to 1e-4 us."""
     sg = 1.0 if up else -1.0
-    flo = sg * (_w(lo, u0, s, k, B, filt, d, t0) - target)
-    if flo >= 0.0:
+    if sg * (wlo - target) >= 0.0:
         return lo
     if not filt:
-        # linear: exact
         tau = (target - u0 - d * t0) / (s + d)
         return min(max(tau, lo), hi)
     a, b = lo, hi
-    tau = 0.5 * (a + b)
-    for _ in range(100):
+    tau = lo + (hi - lo) * (target - wlo) / (whi - wlo) if whi != wlo else 0.5 * (lo + hi)
+    for _ in range(60):
         e = math.exp(-k * tau)
         f = sg * (u0 + s * tau - s / k + B * e + d * (t0 + tau) - target)
         if f >= 0.0:
@@ -65,9 +64,9 @@ def _solve(lo, hi, target, up, u0, s, k, B, filt, d, t0):
             a = tau
         fp = sg * (s + d - k * B * e)
         nt = tau - f / fp if fp > 0.0 else 0.5 * (a + b)
-        if not (a < nt < b):
+        if not (a <= nt <= b):
             nt = 0.5 * (a + b)
-        if abs(nt - tau) < 1e-5 or (b - a) < 1e-5:
+        if abs(nt - tau) < 1e-4 or (b - a) < 1e-4:
             return nt
         tau = nt
     return tau
@@ -231,6 +230,7 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
             hi = max(w0, w1)
             lo = min(w0, w1)
             tm = -1.0  # extremum (tau), -1 if none inside
+            wm = 0.0
             if filt and dt > 0.0:
                 g0 = s + d - k * B
                 g1 = s + d - k * B * a
@@ -270,10 +270,12 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
                 _thr(i, R, c_on, c_off, t_rel, t1, hi_thr, lo_thr)
                 continue
             ta = 0.0  # current time, tau from t0
+            w_cur = w0  # w(ta)
             if tr > t0:
                 if tr <= t1:
                     ta = tr - t0
                     R = _w(ta, u0, s, k, B, filt, d, t0)
+                    w_cur = R
                 else:
                     ta = dt + 1.0  # blind through the interval
             while True:
@@ -286,28 +288,27 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
                 p_lo = ta
                 for piece in range(2):
                     if tm > 0.0:
-                        pa = 0.0 if piece == 0 else tm
-                        pb = tm if piece == 0 else dt
+                        pa, wa = (0.0, w0) if piece == 0 else (tm, wm)
+                        pb, wb = (tm, wm) if piece == 0 else (dt, w1)
                     else:
                         if piece == 1:
                             break
-                        pa = 0.0
-                        pb = dt
+                        pa, wa = 0.0, w0
+                        pb, wb = dt, w1
                     if pb <= p_lo:
                         continue
-                    pa = max(pa, p_lo)
-                    wa = _w(pa, u0, s, k, B, filt, d, t0)
-                    wb = _w(pb, u0, s, k, B, filt, d, t0)
+                    if pa <= p_lo:
+                        pa, wa = p_lo, w_cur
                     if wb > wa:
                         target = R + con
                         if wb >= target:
-                            tc = _solve(pa, pb, target, True, u0, s, k, B, filt, d, t0)
+                            tc = _solve(pa, pb, wa, wb, target, True, u0, s, k, B, filt, d, t0)
                             pol = 1
                             break
                     elif wb < wa:
                         target = R - coff
                         if wb <= target:
-                            tc = _solve(pa, pb, target, False, u0, s, k, B, filt, d, t0)
+                            tc = _solve(pa, pb, wa, wb, target, False, u0, s, k, B, filt, d, t0)
                             pol = 0
                             break
                 # next shot-noise candidate of this pixel
@@ -328,6 +329,7 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
                         # the pixel resets to the (noise-free) signal
                         R = _w(te, u0, s, k, B, filt, d, t0)
                         ta = te
+                        w_cur = R
                         continue
                 elif tc >= 0.0:
                     buf_t, buf_i, buf_p, n = _push(buf_t, buf_i, buf_p, n, t0 + tc, i, pol)
@@ -335,6 +337,7 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
                     if refr <= 0.0:
                         R = target
                         ta = te
+                        w_cur = R
                         continue
                 else:
                     break
@@ -345,6 +348,7 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
                     break
                 ta = te + refr
                 R = _w(ta, u0, s, k, B, filt, d, t0)
+                w_cur = R
             while sp < n_shot and shot_pix[sp] == i:
                 sp += 1
             ref[i] = R
