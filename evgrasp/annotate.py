@@ -363,6 +363,13 @@ def smooth_tracks(xy, params: SmoothParams = SmoothParams(), seed=0, two_pass: b
     return _mask_gaps(out, z, params.max_gap_cycles)
 
 
+def _init_cloud(sel, zk, pos, vel, logw, params: SmoothParams, rng) -> None:
+    n, N = int(sel.sum()), pos.shape[1]
+    pos[sel] = zk[sel][:, None, :] + rng.normal(0.0, params.init_pos_px, (n, N, 2))
+    vel[sel] = rng.normal(0.0, params.init_vel_px, (n, N, 2))
+    logw[sel] = -np.log(N)
+
+
 def _mask_gaps(est: np.ndarray, z: np.ndarray, max_gap: int | None) -> np.ndarray:
     """NaN where the nearest observation of a point is more than ``max_gap`` cycles away."""
     if max_gap is None:
@@ -388,15 +395,16 @@ def _particle_filter(z: np.ndarray, params: SmoothParams, rng: np.random.Generat
     vel = np.zeros((P, N, 2))
     logw = np.full((P, N), -np.log(N))
     started = np.zeros(P, dtype=bool)
+    last_obs = np.full(P, -(10 ** 9))
+    reinit_gap = params.max_gap_cycles if params.max_gap_cycles is not None else 50
     inv2s2 = 0.5 / params.sigma_obs_px ** 2
+    far2 = (5.0 * params.sigma_obs_px) ** 2
     for k in range(C):
         obs = np.all(np.isfinite(z[k]), axis=-1)
-        new = obs & ~started
+        # (re)start where a point is first seen, or seen again after a gap longer than the bridged one
+        new = obs & (~started | (k - last_obs > reinit_gap))
         if new.any():
-            n = int(new.sum())
-            pos[new] = z[k, new][:, None, :] + rng.normal(0.0, params.init_pos_px, (n, N, 2))
-            vel[new] = rng.normal(0.0, params.init_vel_px, (n, N, 2))
-            logw[new] = -np.log(N)
+            _init_cloud(new, z[k], pos, vel, logw, params, rng)
             started |= new
         if not started.any():
             continue
@@ -404,13 +412,22 @@ def _particle_filter(z: np.ndarray, params: SmoothParams, rng: np.random.Generat
         mv = started & ~new
         vel[mv] += rng.normal(0.0, params.sigma_accel_px, (int(mv.sum()), N, 2))
         pos[mv] += vel[mv]
-        upd = obs & started
+        upd = obs & mv
         if upd.any():
             d2 = np.sum((pos[upd] - z[k, upd][:, None, :]) ** 2, axis=-1)
+            lost = np.zeros(P, dtype=bool)
+            lost[np.flatnonzero(upd)[d2.min(axis=1) > far2]] = True  # no particle near the observation
+            if lost.any():
+                _init_cloud(lost, z[k], pos, vel, logw, params, rng)
+                keep = ~lost[upd]
+                upd &= ~lost
+                d2 = d2[keep]
+        if upd.any():
             lw = logw[upd] - inv2s2 * d2
             lw -= lw.max(axis=1, keepdims=True)
             lw -= np.log(np.exp(lw).sum(axis=1, keepdims=True))
             logw[upd] = lw
+        last_obs[obs] = k
         w = np.exp(logw[started])
         mean = np.einsum("pn,pnd->pd", w, pos[started])
         out[k, started] = mean

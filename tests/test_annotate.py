@@ -266,3 +266,16 @@ def test_propagation_std_matches_monte_carlo():
     mc = np.sqrt(np.mean(np.sum((land - apply_homography(H, targets)) ** 2, axis=-1), axis=0))
     np.testing.assert_allclose(sd, mc, rtol=0.25)
     assert sd[0] < sd[1] < sd[2]  # far from the points that fix H, the prediction is worse
+
+
+def test_smoothing_relocks_after_a_long_gap():
+    # a point that moves while unobserved must not be dragged from where the filter last saw it
+    t = np.arange(600.0)
+    true = np.stack([60 + 0.08 * t, 90 + 0.0 * t], -1)[:, None, :]
+    true[300:] += np.array([25.0, -10.0])  # seen again elsewhere (e.g. after an occlusion)
+    rng = np.random.default_rng(13)
+    z = true + rng.normal(0, 0.3, true.shape)
+    z[200:300] = np.nan
+    s = smooth_tracks(z, SmoothParams(), seed=0)
+    err = np.linalg.norm(s - true, axis=-1)[:, 0]
+    assert np.nanmax(err[300:]) < 2.0 and np.nanmax(err[:200]) < 2.0
