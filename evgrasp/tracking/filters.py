@@ -28,6 +28,7 @@ from evgrasp.tracking.intervals import transition_intervals
 __all__ = ["TrackerParams", "TrackResult", "track", "run_tracker"]
 
 METHODS = ("smp", "pf")
+_NORMAL_TABLE = 1 << 18  # standard normals for the random walk (2 MiB)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,9 +139,11 @@ def _systematic(w, n_out, u0):
 # Reassociation lets LLVM vectorise the sums; no 'nnan'/'ninf', the NaN outputs and checks stay exact.
 @numba.njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def _run(iv_t, iv_pix, iv_dt, ev_t, ev_pix, t_ends, window_us, width, height, mus, sigmas, th, min_ev, sigma_walk,
-         alpha, use_spatial, th_eff, min_events, reg, px, py, w, rng, out_xy, out_resel, out_neff, out_evsum):
+         alpha, use_spatial, th_eff, min_events, reg, px, py, w, rng, normals, out_xy, out_resel, out_neff,
+         out_evsum):
     n_led, n_part = px.shape
     n_pix = width * height
+    n_tab = normals.shape[0]
     et, etm, count_ev, count_iv, active, where, ptr = _window_state(n_pix, n_led)
     e = np.empty(n_part)
     es = np.empty(n_part)
@@ -159,9 +162,10 @@ def _run(iv_t, iv_pix, iv_dt, ev_t, ev_pix, t_ends, window_us, width, height, mu
             wl = w[l]
             s = 0.0
             sx = sy = sxx = syy = sxy = 0.0  # ET-weighted moments, for eq. (10)
+            o = rng.integers(0, n_tab - 2 * n_part)  # this set's block of the normal table
             for j in range(n_part):  # random walk + temporal evidence
-                x = xl[j] + sigma_walk * rng.standard_normal()
-                y = yl[j] + sigma_walk * rng.standard_normal()
+                x = xl[j] + sigma_walk * normals[o + 2 * j]
+                y = yl[j] + sigma_walk * normals[o + 2 * j + 1]
                 xl[j] = x
                 yl[j] = y
                 v = _pix_evidence(x, y, l, etm, n_led, width, height)
@@ -225,7 +229,8 @@ def _run(iv_t, iv_pix, iv_dt, ev_t, ev_pix, t_ends, window_us, width, height, mu
                 for j in range(n_part):
                     dx = xl[j] - mx
                     dy = yl[j] - my
-                    g = np.exp(ixx * dx * dx + ixy * dx * dy + iyy * dy * dy)
+                    # float32 exp: twice as fast, and ES is normalised right after
+                    g = np.float64(np.exp(np.float32(ixx * dx * dx + ixy * dx * dy + iyy * dy * dy)))
                     es[j] = g
                     ses += g
                 if ses > 0.0:
@@ -318,13 +323,18 @@ def run_tracker(events, periods_us, method="smp", params=None, seed=0, width=240
     px = rng.uniform(-0.5, width - 0.5, (n_led, n_part))
     py = rng.uniform(-0.5, height - 0.5, (n_led, n_part))
     w = np.full((n_led, n_part), 1.0 / n_part)
+    # Random-walk steps are read from a table of standard normals drawn once from the Generator, each set and
+    # cycle at its own random offset: within a cycle every particle gets its own draw, and two cycles share a
+    # draw only if their offsets coincide (1 in ~250 000).  Drawing 8000 normals per cycle would take half
+    # the cycle's time.
+    normals = rng.standard_normal(max(_NORMAL_TABLE, 4 * n_part))
     _run(np.ascontiguousarray(iv["t"]), iv["y"].astype(np.int64) * width + iv["x"],
          np.ascontiguousarray(iv["dt_us"]).astype(np.float64), np.ascontiguousarray(ev["t"]),
          ev["y"].astype(np.int64) * width + ev["x"], t_ends, float(window_us), int(width), int(height), periods,
          params.sigmas_us(periods), params.reselect_thresholds(periods),
          params.min_evidence_frac * n_part * params.peak_evidence(periods), float(params.walk_sigma_px),
          float(params.alpha), method == "smp", float(params.th_eff), int(params.min_events),
-         float(params.spatial_reg_px2), px, py, w, rng, out_xy, out_resel, out_neff, out_evsum)
+         float(params.spatial_reg_px2), px, py, w, rng, normals, out_xy, out_resel, out_neff, out_evsum)
     t_rep = t_ends - window_us // 2 - int(round(periods.mean() / 2))
     return TrackResult(t_rep, out_xy, out_resel, out_neff, out_evsum, method)
 
