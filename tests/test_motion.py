@@ -52,6 +52,9 @@ def test_image_motion_below_one_pixel_per_ms_default_trajectory():
     uv = rig.project_world(pts, t)
     speed = np.linalg.norm(np.diff(uv, axis=0), axis=-1)  # px per ms
     assert speed.max() < 1.0, speed.max()
+    # the rig's own one-period estimate for its LEDs is the same figure, from the same motion
+    led_speed = np.linalg.norm(np.diff(uv[:, -8:], axis=0), axis=-1).max()
+    assert abs(rig.led_speed_px_per_ms - led_speed) < 0.05 * led_speed
     # independent of the simulator: the commanded trajectory obeys the bound too
     P = rig.desired_camera_pose(t * 1e-6)
     uv_cmd = np.stack([project(pts, Pi, rig.camera.K)[0] for Pi in P[::7]])

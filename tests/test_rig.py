@@ -398,3 +398,9 @@ def test_arm_scene_compiles_and_holds_its_pose_without_warnings():
         mujoco.mj_step(m, d)
     assert all(w.number == 0 for w in d.warning)
     np.testing.assert_allclose(d.qpos, m.key_qpos[0], atol=2e-3)
+
+
+def test_presets_accept_overrides():
+    c = RigConfig.smoke(tilt_deg=7.0, object_name="mug_00")
+    assert c.tilt_deg == 7.0 and c.motion_period_s == 0.5 and c.object_name == "mug_00"
+    assert RigConfig.paper(gap_s=1.0) == dataclasses.replace(RigConfig(), gap_s=1.0)

@@ -125,12 +125,12 @@ class RigConfig:
     @classmethod
     def smoke(cls, **kw) -> "RigConfig":
         """Short episode: 0.5 s motion period, small amplitude (image motion << 1 px/ms)."""
-        return dataclasses.replace(cls(), motion_period_s=0.5, tilt_deg=5.0, yaw_deg=5.0, gap_s=0.2,
-                                   settle_s=0.5, **kw)
+        preset = dict(motion_period_s=0.5, tilt_deg=5.0, yaw_deg=5.0, gap_s=0.2, settle_s=0.5)
+        return dataclasses.replace(cls(), **{**preset, **kw})
 
     @classmethod
     def paper(cls, **kw) -> "RigConfig":
-        """The default protocol (2 s period, two periods per step)."""
+        """The paper's protocol: the default (2 s period, two periods per step)."""
         return dataclasses.replace(cls(), **kw)
 
 
@@ -409,6 +409,11 @@ class GraspRig:
         for which, g in self.led_geom.items():
             self.model.geom_pos[g, :2] = self.led_world[which][:, :2]
             self.model.geom_pos[g, 2] = half_h
+        # Fastest image motion of the LEDs over one period (steady state, 1 ms grid), px/ms;
+        # Section III-C wants < 1 (the default gives ~0.2).
+        t = np.arange(0, min(self.motion_period_us, self.duration_us) + 1, 1000)
+        uv = self.project_world(np.concatenate(list(self.led_world.values())), t)
+        self.led_speed_px_per_ms = float(np.nanmax(np.linalg.norm(np.diff(uv, axis=0), axis=-1)))
 
     # ------------------------------------------------------------------ motion
     def desired_camera_pose(self, t_s) -> np.ndarray:
