@@ -88,6 +88,7 @@ class DVSEmulator:
         self._flag_pad = np.zeros(-(-n // 8) * 8, np.uint8)  # padded: read 8 flags at a time
         self._flag = self._flag_pad[:n]
         self._flag64 = self._flag_pad.view(np.uint64)
+        self._pool = {}  # dtype -> two (u, j) input buffer pairs
         self._t0_us = None  # time origin (first sample)
         self._t_last_us = None
         self._cap = 4096
@@ -129,13 +130,14 @@ class DVSEmulator:
         frame = self._check_frame(frame, "frame")
         flat = np.ascontiguousarray(frame).reshape(-1)
         ubits, inf_bits, neg_zero = _BITS[flat.dtype.itemsize]
-        j = np.empty_like(flat)
+        u, j = self._free_buffers(flat.dtype)
         if add_eps_checked(flat, flat.view(ubits), neg_zero, flat.dtype.type(self.params.eps), j) >= inf_bits:
             raise ValueError(
                 f"frame intensities must be finite and >= 0 (got min {np.min(flat)}, max {np.max(flat)}); "
                 "clip or fix the render"
             )
-        return self._advance(t_us, np.log(j), j)
+        np.log(j, out=u)
+        return self._advance(t_us, u, j)
 
     def feed_log(self, t_us: int, log_frame: np.ndarray) -> np.ndarray:
         """Like :meth:`feed` with log(I + eps) precomputed (the same ``params.eps``)."""
@@ -147,10 +149,21 @@ class DVSEmulator:
                 f"log_frame must be log(I + eps) with I >= 0, finite and >= log(eps)={math.log(self.params.eps):.4g} "
                 f"(got min {lo}, max {hi})"
             )
-        u = log_frame.reshape(-1).copy()  # becomes state: never keep a view of the caller's array
+        u, j = self._free_buffers(log_frame.dtype)
+        np.copyto(u, log_frame.reshape(-1))  # becomes state: never keep a view of the caller's array
         p = self.params
-        j = np.exp(u) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else u
+        if p.cutoff_hz > 0 or p.shot_rate_hz > 0:
+            np.exp(u, out=j)
         return self._advance(t_us, u, j)
+
+    def _free_buffers(self, dtype) -> tuple:
+        """(u, j) input buffers of this dtype not held as the state (two pairs per dtype, reused: no
+        allocation per frame)."""
+        pairs = self._pool.get(dtype)
+        if pairs is None:
+            n = self.width * self.height
+            pairs = self._pool[dtype] = [(np.empty(n, dtype), np.empty(n, dtype)) for _ in range(2)]
+        return pairs[1] if pairs[0][0] is self._u else pairs[0]
 
     # ------------------------------------------------------------------ model
     def _advance(self, t_us: int, u: np.ndarray, j: np.ndarray) -> np.ndarray:

@@ -134,8 +134,8 @@ def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, in
         d = np.float64(drift[i])
         w0 = y0[i] + d * t0
         w1 = yb + d * t1
-        g0 = s + d - k * B
-        g1 = s + d - k * B * a
+        g0 = d + k * (ua - y0[i])  # w' at the two ends
+        g1 = d + k * (ub - yb)
         h = hi[i]
         l = lo[i]
         # an extremum inside (w' changes sign): w is convex (B > 0) or concave (B < 0), so the
@@ -162,7 +162,7 @@ def pass_a_plain(u1, u0, drift, hi, lo, flag, t0, t1):
 
 
 @njit(cache=True)
-def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
+def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, y1_arr, t0, t1,
            ref, c_on, c_off, drift, t_rel, hi_thr, lo_thr,
            k_max, i_ref, refr,
            shot_pix, shot_t, shot_p, cap):
@@ -171,7 +171,8 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
     flag: (N padded to a multiple of 8,) uint8, nonzero where pass A flagged the pixel (and at
     every shot-noise pixel); flag64: the same memory as uint64, to skip 8 quiet pixels at once.
 
-    u1_arr, j1_arr: (N,) new log(I + eps) and I + eps; u_st, j_st, y_st: the values at t0.
+    u1_arr, j1_arr: (N,) new log(I + eps) and I + eps; u_st, j_st, y_st: the values at t0;
+    y1_arr: the photoreceptor output at t1 (pass A).
     Updated in place: ref (reference R), t_rel (release time of the reset, us) and the
     thresholds hi_thr = R + c_on, lo_thr = R - c_off that pass A tests (-BLIND / +BLIND while the
     pixel is held in reset, so that its release is processed).
@@ -209,20 +210,15 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
                 if filt:
                     jm = 0.5 * (np.float64(j_st[i]) + j1)
                     k = k_max * min(1.0, jm / i_ref)
-                    a = math.exp(-k * dt)
                     B = y0 - u0 + s / k
-                    y1 = u1 - s / k + B * a
                 else:
                     k = 1.0
-                    a = 0.0
                     B = 0.0
-                    y1 = u1
             else:
                 s = 0.0
                 k = 1.0
-                a = 1.0
                 B = 0.0
-                y1 = y0 if filt else u1
+            y1 = y1_arr[i]
             if tr > t1 and not has_shot:
                 continue  # blind the whole interval
             w0 = y0 + d * t0
@@ -232,8 +228,8 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, t0, t1,
             tm = -1.0  # extremum (tau), -1 if none inside
             wm = 0.0
             if filt and dt > 0.0:
-                g0 = s + d - k * B
-                g1 = s + d - k * B * a
+                g0 = d + k * (u0 - y0)  # w' at the two ends
+                g1 = d + k * (u1 - y1)
                 if (g0 > 0.0) != (g1 > 0.0) and B != 0.0:
                     qr = (s + d) / (k * B)
                     if qr > 0.0:
@@ -431,7 +427,7 @@ def advance(u1, j1, u0, j0, y0, y1, ref, c_on, c_off, drift, t_rel, hi, lo, flag
         sp, st, sq = shot_candidates(shot_r, j0, j1, t0, dt, shot_rate_hz, r_max_hz, i_ref, flag)
     else:
         sp, st, sq = np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.uint8)
-    et, ei, ep = pass_b(flag_pad, flag64, u1, j1, u0, j0, y0, t0, t1, ref, c_on, c_off, drift, t_rel,
+    et, ei, ep = pass_b(flag_pad, flag64, u1, j1, u0, j0, y0, y1, t0, t1, ref, c_on, c_off, drift, t_rel,
                         hi, lo, k_max, i_ref, refr, sp, st, sq, cap)
     ev = np.empty(et.shape[0], dtype=EVENT_RECORD)
     finish_events(et, ei, ep, t0_us, width, ev["t"], ev["x"], ev["y"], ev["p"])
