@@ -404,3 +404,13 @@ def test_presets_accept_overrides():
     c = RigConfig.smoke(tilt_deg=7.0, object_name="mug_00")
     assert c.tilt_deg == 7.0 and c.motion_period_s == 0.5 and c.object_name == "mug_00"
     assert RigConfig.paper(gap_s=1.0) == dataclasses.replace(RigConfig(), gap_s=1.0)
+
+
+def test_motion_too_fast_for_the_servos_one_line_error():
+    with pytest.raises(ValueError) as e:
+        GraspRig(RigConfig.smoke(tilt_deg=30.0, yaw_deg=30.0), seed=0)
+    assert "cannot follow" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_tracking_error_is_small_by_default(rig):
+    assert rig.tracking_error_m < 0.01

@@ -49,6 +49,7 @@ STEP_NAMES = ("led_good", "led_bad", "object_dark", "object_bright")  # Section 
 # (no scene pixel reaches 1.0 in any channel; see scene.xml's light budget).
 LED_COLOURS = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0]], dtype=np.float64)
 LED_GROUP = {"good": 4, "bad": 5}  # MuJoCo geom groups; 0-2 scene/visual, 3 collision
+MAX_TRACKING_ERROR_M = 0.02  # camera position error allowed (default motion: ~1 mm, smoke: ~6 mm)
 MIN_SCENE_RGB = 0.02  # x ambient 0.3 x 255 = 1.5: every scene pixel >= 1 in some channel
 ARM_BASE_POS_M = (-0.45, 0.0, 0.0)  # arm base on the table, 0.45 m behind the object
 # Arm seed pose for IK (radians): elbow up above the shoulder, forearm level, tool pointing
@@ -372,6 +373,15 @@ class GraspRig:
                          if d.warning[i].number}
         if self.warnings:
             raise RuntimeError(f"MuJoCo warnings during the episode: {self.warnings}")
+        # The servos must follow the command: a motion too fast for them raises (GT would be valid,
+        # but not the requested motion).
+        ts = np.arange(0, self.duration_us + 1, 10 * dt_us)
+        got = np.array([(self._set_time(int(x)), self._cam_pose()[:3, 3])[1] for x in ts])
+        err = float(np.linalg.norm(got - self.desired_camera_pose(ts * 1e-6)[:, :3, 3], axis=1).max())
+        self.tracking_error_m = err
+        if err > MAX_TRACKING_ERROR_M:
+            raise ValueError(f"the arm cannot follow the camera trajectory (tracking error {1e3 * err:.0f} mm > "
+                             f"{1e3 * MAX_TRACKING_ERROR_M:.0f} mm): lengthen motion_period_s or lower tilt_deg / yaw_deg")
         z = qpos[:, self.obj_qadr + 2]
         if z.min() < -0.01 or np.abs(qpos[-1, self.obj_qadr:self.obj_qadr + 2]).max() > 0.05:
             raise RuntimeError(f"object {self.config.object_name!r} did not stay on the table")
