@@ -14,9 +14,9 @@ __all__ = ["DVSEmulator"]
 
 _NO_RANDOM = np.zeros(0)
 
-# unsigned view, bit pattern of +inf, bit pattern of -0.0 (float32, float64)
-_BITS = {4: (np.uint32, np.uint32(0x7F800000), np.uint32(0x80000000)),
-         8: (np.uint64, np.uint64(0x7FF0000000000000), np.uint64(0x8000000000000000))}
+# float32 as uint32: the pattern of +inf (every negative, infinite or NaN value is >= it) and of -0.0
+_INF_BITS = np.uint32(0x7F800000)
+_NEG_ZERO_BITS = np.uint32(0x80000000)
 
 
 class DVSEmulator:
@@ -88,7 +88,7 @@ class DVSEmulator:
         self._flag_pad = np.zeros(-(-n // 8) * 8, np.uint8)  # padded: read 8 flags at a time
         self._flag = self._flag_pad[:n]
         self._flag64 = self._flag_pad.view(np.uint64)
-        self._pool = {}  # dtype -> two (u, j) input buffer pairs
+        self._pool = [(np.empty(n, np.float32), np.empty(n, np.float32)) for _ in range(2)]  # (u, j) inputs
         self._t0_us = None  # time origin (first sample)
         self._t_last_us = None
         self._cap = 4096
@@ -119,8 +119,10 @@ class DVSEmulator:
             raise ValueError(f"{what} must be a numpy array of shape (H, W) = ({self.height}, {self.width}), got {shape}")
         if frame.dtype.kind != "f":
             raise ValueError(f"{what} must be a float array, got dtype {frame.dtype}; use frame.astype(np.float32)")
-        if frame.dtype != np.float32 and frame.dtype != np.float64:  # float16, longdouble, byte-swapped
-            frame = frame.astype(np.float32 if frame.dtype.itemsize <= 4 else np.float64)
+        if frame.dtype != np.float32:
+            # one working precision (float32 intensities and logs, float64 state and times): one
+            # compiled kernel, and log(I + eps) to ~1e-7 relative, far below any threshold
+            frame = frame.astype(np.float32)
         return frame
 
     def feed(self, t_us: int, frame: np.ndarray) -> np.ndarray:
@@ -129,9 +131,8 @@ class DVSEmulator:
         t_us = self._check_time(t_us)
         frame = self._check_frame(frame, "frame")
         flat = np.ascontiguousarray(frame).reshape(-1)
-        ubits, inf_bits, neg_zero = _BITS[flat.dtype.itemsize]
-        u, j = self._free_buffers(flat.dtype)
-        if add_eps_checked(flat, flat.view(ubits), neg_zero, flat.dtype.type(self.params.eps), j) >= inf_bits:
+        u, j = self._free_buffers()
+        if add_eps_checked(flat, flat.view(np.uint32), _NEG_ZERO_BITS, np.float32(self.params.eps), j) >= _INF_BITS:
             raise ValueError(
                 f"frame intensities must be finite and >= 0 (got min {np.min(flat)}, max {np.max(flat)}); "
                 "clip or fix the render"
@@ -149,20 +150,16 @@ class DVSEmulator:
                 f"log_frame must be log(I + eps) with I >= 0, finite and >= log(eps)={math.log(self.params.eps):.4g} "
                 f"(got min {lo}, max {hi})"
             )
-        u, j = self._free_buffers(log_frame.dtype)
+        u, j = self._free_buffers()
         np.copyto(u, log_frame.reshape(-1))  # becomes state: never keep a view of the caller's array
         p = self.params
         if p.cutoff_hz > 0 or p.shot_rate_hz > 0:
             np.exp(u, out=j)
         return self._advance(t_us, u, j)
 
-    def _free_buffers(self, dtype) -> tuple:
-        """(u, j) input buffers of this dtype not held as the state (two pairs per dtype, reused: no
-        allocation per frame)."""
-        pairs = self._pool.get(dtype)
-        if pairs is None:
-            n = self.width * self.height
-            pairs = self._pool[dtype] = [(np.empty(n, dtype), np.empty(n, dtype)) for _ in range(2)]
+    def _free_buffers(self) -> tuple:
+        """(u, j) float32 input buffers not held as the state (two pairs, reused: no allocation per frame)."""
+        pairs = self._pool
         return pairs[1] if pairs[0][0] is self._u else pairs[0]
 
     # ------------------------------------------------------------------ model

@@ -16,12 +16,14 @@ __all__ = ["DVSParams"]
 class DVSParams:
     """A DAVIS240-like pixel: every non-ideality on by default; ``DVSParams.ideal()`` turns them off.
 
-    c_pos, c_neg: ON / OFF contrast thresholds, log units (v2e default 0.2).
+    c_pos, c_neg: ON / OFF contrast thresholds, natural-log units (v2e default 0.2).
     sigma_c: per-pixel threshold mismatch, std in log units, fixed per pixel (v2e 0.03).
     refractory_us: after an event the pixel is held in reset this long; the reference is
-        memorised when the reset is released (Lichtsteiner 2008, Fig. 3).  0 disables.
+        memorised when the reset is released (the pixel's reset switch,
+        Lichtsteiner 2008).  0 disables.
     cutoff_hz: photoreceptor first-order low-pass cutoff at full brightness ``i_ref``; the
-        cutoff scales with intensity below ``i_ref`` (v2e; Lichtsteiner 2008).  0 disables.
+        cutoff scales with intensity below ``i_ref`` (as in v2e).  2000 Hz with refractory_us = 50
+        reproduces the paper's LED frequency selection (docs/emulator.md).  0 disables.
     i_ref: intensity of "full brightness", where ``cutoff_hz`` and ``shot_rate_hz`` apply.
     leak_rate_hz: background-activity (leak) ON events per pixel per second in a static scene.
     leak_jitter: relative std of the per-pixel leak rate (fixed pattern; v2e 0.1).
