@@ -4,9 +4,10 @@
     python -m evgrasp.bench.emulator --led      # the LED frequency-selection table (Section III-A)
 
 The scene is a typical moving one: a textured table (smooth blobs and sharp-edged patches,
-intensities 0.05-1.0) translating back and forth at 0.1 px per sample (0.5 px/ms at 200 us), plus four blinking
-LEDs (periods 3000/3800/4400/5000 us) whose switching times are fed as steps (two samples at
-the same time).  Frames are precomputed; only the emulator is timed.
+intensities 0.05-1.0) translating back and forth at 0.1 px per sample (0.5 px/ms at 200 us),
+plus four blinking LEDs (periods 3000/3800/4400/5000 us); a switch is fed as a step (two samples
+at one time) at the first regular sample after it.  Frames are precomputed; only the emulator is
+timed.  Every feed call counts as a frame (regular samples and the extra step samples).
 """
 from __future__ import annotations
 
