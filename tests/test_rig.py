@@ -406,10 +406,10 @@ def test_presets_accept_overrides():
     assert RigConfig.paper(gap_s=1.0) == dataclasses.replace(RigConfig(), gap_s=1.0)
 
 
-def test_motion_too_fast_for_the_servos_one_line_error():
-    with pytest.raises(ValueError) as e:
-        GraspRig(RigConfig.smoke(tilt_deg=30.0, yaw_deg=30.0), seed=0)
-    assert "cannot follow" in str(e.value) and "\n" not in str(e.value)
+def test_motion_too_fast_for_the_servos_warns():
+    with pytest.warns(RuntimeWarning, match="cannot follow") as w:
+        r = GraspRig(RigConfig.smoke(tilt_deg=30.0, yaw_deg=30.0), seed=0)
+    assert "\n" not in str(w[0].message) and r.tracking_error_m > 0.02
 
 
 def test_tracking_error_is_small_by_default(rig):

@@ -19,6 +19,7 @@ import dataclasses
 import json
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -373,15 +374,16 @@ class GraspRig:
                          if d.warning[i].number}
         if self.warnings:
             raise RuntimeError(f"MuJoCo warnings during the episode: {self.warnings}")
-        # The servos must follow the command: a motion too fast for them raises (GT would be valid,
-        # but not the requested motion).
+        # The servos should follow the command; a motion too fast for them still gives a consistent
+        # episode (the ground truth is the simulated pose), but not the requested motion: warn.
         ts = np.arange(0, self.duration_us + 1, 10 * dt_us)
         got = np.array([(self._set_time(int(x)), self._cam_pose()[:3, 3])[1] for x in ts])
         err = float(np.linalg.norm(got - self.desired_camera_pose(ts * 1e-6)[:, :3, 3], axis=1).max())
         self.tracking_error_m = err
         if err > MAX_TRACKING_ERROR_M:
-            raise ValueError(f"the arm cannot follow the camera trajectory (tracking error {1e3 * err:.0f} mm > "
-                             f"{1e3 * MAX_TRACKING_ERROR_M:.0f} mm): lengthen motion_period_s or lower tilt_deg / yaw_deg")
+            warnings.warn(f"the arm cannot follow the camera trajectory (tracking error {1e3 * err:.0f} mm > "
+                          f"{1e3 * MAX_TRACKING_ERROR_M:.0f} mm): lengthen motion_period_s or lower tilt_deg / yaw_deg",
+                          RuntimeWarning, stacklevel=3)
         z = qpos[:, self.obj_qadr + 2]
         if z.min() < -0.01 or np.abs(qpos[-1, self.obj_qadr:self.obj_qadr + 2]).max() > 0.05:
             raise RuntimeError(f"object {self.config.object_name!r} did not stay on the table")
