@@ -35,7 +35,8 @@ def main(argv=None):
     build = time.perf_counter() - t
     cam = rig.camera
     step_us = rig.timing["physics_s"] / rig.timing["physics_steps"] * 1e6
-    print(f"scene: {a.object}, {cam.width}x{cam.height}, {rig.model.ngeom} geoms, episode {rig.duration_us / 1e6:.1f} s "
+    print(f"scene: {a.object}, {cam.width}x{cam.height}, {rig.model.ngeom} geoms, "
+          f"episode {rig.duration_us / 1e6:.1f} s "
           f"(+{-rig.t0_us / 1e6:.1f} s settle), physics dt {rig.dt_us} us")
     print(f"construction {build:.2f} s: IK {rig.timing['ik_s']:.2f} s, physics {rig.timing['physics_s']:.2f} s "
           f"({rig.timing['physics_steps']} steps, {step_us:.1f} us/step incl. Python loop)")

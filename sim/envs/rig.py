@@ -369,7 +369,8 @@ class GraspRig:
             mujoco.mj_step(m, d)
             qpos[i] = d.qpos
         self.qpos = qpos
-        self.timing = {"ik_s": tic_phys - tic, "physics_s": time.perf_counter() - tic_phys, "physics_steps": n_steps - 1}
+        self.timing = {"ik_s": tic_phys - tic, "physics_s": time.perf_counter() - tic_phys,
+                       "physics_steps": n_steps - 1}
         self.warnings = {mujoco.mjtWarning(i).name: int(d.warning[i].number) for i in range(len(d.warning))
                          if d.warning[i].number}
         if self.warnings:
