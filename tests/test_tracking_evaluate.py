@@ -31,6 +31,11 @@ def test_criteria_on_constructed_estimates():
     xy[:5] = np.nan  # no estimate at first
     m = trial_metrics(t, xy, t, px, vis)
     assert m["failed"] and m["together_cycles_max_pair"] == 150 and m["together_longest_run"] == 150
+    assert m["failed_both_visible"]
+    vis2 = vis.copy()
+    vis2[:400, 1] = False  # marker 2 out of view during most of the merge: 50 cycles left with both in view
+    m3 = trial_metrics(t, xy, t, px, vis2)
+    assert m3["failed"] and m3["together_cycles_both_visible"] == 50 and not m3["failed_both_visible"]
     assert m["never_tracked_markers"] == [3]
     assert m["lag_ms"] == 0
     good = m["error_per_marker"][0]

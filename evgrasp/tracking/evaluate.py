@@ -7,7 +7,8 @@ A trial is one LED step (``led_good`` / ``led_bad``) of one episode: 20 objects 
 default, as in Section III-D.  Both filters run on the same events with the same seed.
 The paper's criteria (Section III-D):
   failed trial: two markers tracked together (estimates within ``together_px`` while their true
-    positions are apart) for more than 100 cycles, counted over the trial;
+    positions are apart, or one is hidden) for more than 100 cycles, counted over the trial (also
+    reported counting only cycles with both markers in view);
   never tracked: a marker that is never within ``correct_px`` of its true position.
 What only the twin measures: per-cycle error against /gt/led_px (RMSE, median, p95, share within 2 px),
 the estimate's lag, time to first lock, per lighting and per added-noise level; the synchronisation's
@@ -127,7 +128,7 @@ def trial_metrics(t_us, xy, gt_t_us, gt_px, gt_visible, params: EvalParams | Non
     eb, vb = errors(best_lag)
     gt0 = gt_at(t, gt_t_us, gt_px, gt_visible)
     # --- the paper's criteria
-    together_total = together_run = 0
+    together_total = together_run = together_vis = 0
     pairs = {}
     for a in range(n_led):
         for b in range(a + 1, n_led):
@@ -136,6 +137,7 @@ def trial_metrics(t_us, xy, gt_t_us, gt_px, gt_visible, params: EvalParams | Non
             m = (d < p.together_px) & ~(dg < 2 * p.together_px)  # NaN true distance (a marker hidden) counts
             pairs[f"{a}-{b}"] = int(m.sum())
             together_total = max(together_total, int(m.sum()))
+            together_vis = max(together_vis, int((m & (dg >= 2 * p.together_px)).sum()))  # both markers in view
             together_run = max(together_run, _runs(m))
     never = [l for l in range(n_led) if vb[:, l].any() and not np.any(eb[vb[:, l], l] < p.correct_px)]
     lock_ms = []
@@ -151,6 +153,7 @@ def trial_metrics(t_us, xy, gt_t_us, gt_px, gt_visible, params: EvalParams | Non
         "cycles": int(len(t)),
         "together_cycles_max_pair": together_total, "together_longest_run": together_run, "together_pairs": pairs,
         "failed": bool(together_total > p.together_cycles),
+        "together_cycles_both_visible": together_vis, "failed_both_visible": bool(together_vis > p.together_cycles),
         "never_tracked_markers": never, "never_tracked": bool(never),
         "lag_ms": int(best_lag),
         "error": _stats(e0[v0], p.within_px),
@@ -212,6 +215,7 @@ def summarise(trials, methods=METHODS, within_px=2.0) -> dict:
         out[m] = {
             "trials": len(recs),
             "failed": int(sum(r["failed"] for r in recs)),
+            "failed_both_visible": int(sum(r["failed_both_visible"] for r in recs)),
             "never_tracked": int(sum(r["never_tracked"] for r in recs)),
             "error": _stats(_pooled(recs, "_err0"), within_px),
             "error_at_lag": _stats(_pooled(recs, "_errb"), within_px),
@@ -230,14 +234,16 @@ def _f(v, fmt="{:.2f}"):
 def markdown_table(summary: dict, title: str = "") -> str:
     """The paper's result (failed / never-tracked trials per filter) and the twin-only figures."""
     lines = [f"**{title}**", ""] if title else []
-    lines += ["| filter | failed trials | never-tracked trials | paper (of 40): failed / never | median err px | "
-              "p95 px | within 2 px | lag ms | median err px at lag | within 2 px at lag | first lock ms | cycles/s |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| filter | failed trials | failed, both in view | never-tracked trials | paper (of 40): failed / never | "
+              "median err px | p95 px | within 2 px | lag ms | median err px at lag | within 2 px at lag | "
+              "first lock ms | cycles/s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     names = {"smp": "SMP filter", "pf": "general particle filter"}
     for m, s in summary.items():
         e, el = s["error"], s["error_at_lag"]
         lines.append(
-            f"| {names.get(m, m)} | {s['failed']} of {s['trials']} | {s['never_tracked']} of {s['trials']} | "
+            f"| {names.get(m, m)} | {s['failed']} of {s['trials']} | {s['failed_both_visible']} | "
+            f"{s['never_tracked']} of {s['trials']} | "
             f"{PAPER[m]['failed']} / {PAPER[m]['never']} | {_f(e['median_px'])} | {_f(e['p95_px'])} | "
             f"{_f(100 * e['within_share'], '{:.1f}')} % | {_f(s['lag_ms_median'], '{:.0f}')} | "
             f"{_f(el['median_px'])} | {_f(100 * el['within_share'], '{:.1f}')} % | {_f(s['lock_ms_median'], '{:.0f}')} | "
@@ -287,23 +293,23 @@ def plot_overlays(path, events, results, t_us, gt_t_us, gt_px, gt_visible, width
     g = gt_at(t_us, gt_t_us, gt_px, gt_visible)
     cols = 4
     rows = int(np.ceil(n_panels / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.9 * rows), squeeze=False)
     for ax, k in zip(np.ravel(axes), idx):
         tc = int(t_us[k])
         sel = events[(events["t"] >= tc - window_us // 2) & (events["t"] < tc + window_us // 2)]
         heat = np.zeros((height, width))
         np.add.at(heat, (sel["y"].astype(int), sel["x"].astype(int)), 1)
         ax.imshow(np.log1p(heat), cmap="gray", interpolation="nearest")
-        ax.plot(g[k, :, 0], g[k, :, 1], "o", mfc="none", mec="lime", ms=9, label="ground truth")
-        marks = {"smp": ("*", "yellow"), "pf": ("*", "red")}
+        ax.plot(g[k, :, 0], g[k, :, 1], "o", mfc="none", mec="lime", ms=11, label="ground truth")
+        marks = {"smp": ("*", "yellow", 10), "pf": ("x", "red", 6)}
         for m, r in results.items():
-            mk, c = marks.get(m, ("x", "cyan"))
-            ax.plot(r.xy[k, :, 0], r.xy[k, :, 1], mk, color=c, ms=8, label=m)
+            mk, c, ms = marks.get(m, ("+", "cyan", 6))
+            ax.plot(r.xy[k, :, 0], r.xy[k, :, 1], mk, color=c, ms=ms, label=m)
         ax.set_title(f"t = {(tc - t_us[0]) / 1e3:.0f} ms", fontsize=8)
         ax.set_xticks([])
         ax.set_yticks([])
     np.ravel(axes)[0].legend(fontsize=6, loc="lower left")
-    fig.suptitle(title or "events of the 10 ms window; yellow: SMP, red: general PF, green: ground truth")
+    fig.suptitle(title or "events of the 10 ms window; yellow star: SMP, red cross: general PF, green: ground truth")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -451,7 +457,7 @@ def main(argv=None) -> int:
                 plot_trails(out / f"trails_{src['tag']}.png", t_us, results, gt_t, gt_px, gt_vis,
                             title=f"{src['tag']}: x and y trails (solid SMP, dotted PF; grey ground truth)")
                 plot_overlays(out / f"overlay_{src['tag']}.png", ev, results, t_us, gt_t, gt_px, gt_vis,
-                              src["width"], src["height"], title=f"{src['tag']}: yellow SMP, red PF, green ground truth")
+                              src["width"], src["height"], title=f"{src['tag']}: yellow star SMP, red cross PF, green ground truth")
                 plotted += 1
     report = {"params": {"tracker": dataclasses.asdict(tracker), "eval": dataclasses.asdict(EvalParams()),
                          "pick_sigma_ms": args.pick_sigma_ms, "seed": args.seed, "source": what},
