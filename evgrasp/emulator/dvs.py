@@ -72,18 +72,20 @@ class DVSEmulator:
             rate = p.leak_rate_hz * (1.0 + p.leak_jitter * fixed.standard_normal(n))
             np.maximum(rate, 0.0, out=rate)
             # the reference drifts by one ON threshold per leak event (v2e): log units per us
-            self._drift = rate * c_on * 1e-6
+            self._drift = (rate * c_on * 1e-6).astype(np.float32)
             self._leak_phase = fixed.random(n)
         else:
-            self._drift = np.zeros(n)
+            self._drift = np.zeros(n, np.float32)
             self._leak_phase = np.zeros(n)
-        self._u = np.zeros(n)  # last input log(I + eps); replaced by each new input array
-        self._j = np.zeros(n)  # last I + eps
-        self._y = np.zeros(n)  # photoreceptor output (log units)
-        self._y_next = np.zeros(n)
+        # float32: what pass A reads (inputs, photoreceptor, leak drift, thresholds); float64: the
+        # reference, thresholds per pixel and release times, which set event times
+        self._u = np.zeros(n, np.float32)  # last input log(I + eps) (one of the _pool buffers)
+        self._j = np.zeros(n, np.float32)  # last I + eps
+        self._y = np.zeros(n, np.float32)  # photoreceptor output (log units)
+        self._y_next = np.zeros(n, np.float32)
         self._ref = np.zeros(n)  # reference, in w = y + drift * t coordinates
-        self._hi = np.zeros(n)  # ref + c_on (-BLIND while held in reset)
-        self._lo = np.zeros(n)  # ref - c_off (+BLIND while held in reset)
+        self._hi = np.zeros(n, np.float32)  # ref + c_on (-BLIND while held in reset)
+        self._lo = np.zeros(n, np.float32)  # ref - c_off (+BLIND while held in reset)
         self._t_rel = np.full(n, -np.inf)  # release time of the reset, us since the first sample
         self._flag_pad = np.zeros(-(-n // 8) * 8, np.uint8)  # padded: read 8 flags at a time
         self._flag = self._flag_pad[:n]

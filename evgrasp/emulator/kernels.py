@@ -30,7 +30,8 @@ from evgrasp.events import EVENT_DTYPE
 
 TWO_PI = 2.0 * math.pi
 EVENT_RECORD = numba.from_dtype(EVENT_DTYPE)
-BLIND = 1e300  # thresholds of a pixel held in reset: -BLIND / +BLIND (finite: pass A uses fastmath)
+BLIND = 1e30  # thresholds of a pixel held in reset: -BLIND / +BLIND (finite float32: pass A uses fastmath)
+MARGIN = 1e-4  # pass A flags within this of a threshold (log units): far above its float32 rounding
 
 
 @njit(cache=True, inline="always")
@@ -114,36 +115,63 @@ def add_eps_checked(frame, bits, neg_zero, eps, out):
     return m
 
 
+@njit(cache=True, inline="always", fastmath=True)
+def _exp_neg32(x):
+    """exp(-x) in float32 for x >= 0, branch-free: exp(-x / 16) by Taylor (degree 9), squared 4 times;
+    absolute error < 1e-6 (x is clamped at 16: exp(-16) ~ 1e-7)."""
+    v = -min(x, np.float32(16.0)) * np.float32(1.0 / 16.0)
+    p = np.float32(1.0 / 362880.0)
+    p = np.float32(1.0 / 40320.0) + v * p
+    p = np.float32(1.0 / 5040.0) + v * p
+    p = np.float32(1.0 / 720.0) + v * p
+    p = np.float32(1.0 / 120.0) + v * p
+    p = np.float32(1.0 / 24.0) + v * p
+    p = np.float32(1.0 / 6.0) + v * p
+    p = np.float32(0.5) + v * p
+    p = np.float32(1.0) + v * p
+    p = np.float32(1.0) + v * p
+    p = p * p
+    p = p * p
+    p = p * p
+    return p * p
+
+
 @njit(cache=True, fastmath=True, error_model="numpy")
 def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, inv_iref):
-    """Vectorised pass, low-pass on, t1 > t0: y1 = exact photoreceptor output at t1; flag = the pixel
-    may fire (w leaves (lo, hi) at an end, or w has an extremum inside the interval)."""
-    dt = t1 - t0
-    inv_dt = 1.0 / dt
+    """Vectorised pass in float32 (8 lanes), low-pass on, t1 > t0: y1 = the photoreceptor output at
+    t1 (exact solution, float32 rounding); flag = the pixel may fire: w reaches within MARGIN of a
+    threshold at an end, or w has an extremum inside the interval that may (pass B decides exactly)."""
+    dt = np.float32(t1 - t0)
+    inv_dt = np.float32(1.0) / dt
+    t0f = np.float32(t0)
+    t1f = np.float32(t1)
+    km = np.float32(k_max)
+    ir = np.float32(0.5 * inv_iref)
+    mg = np.float32(MARGIN)
     for i in range(u1.shape[0]):
-        ua = np.float64(u0[i])
-        ub = np.float64(u1[i])
+        ua = u0[i]
+        ub = u1[i]
+        ya = y0[i]
         s = (ub - ua) * inv_dt
-        jm = 0.5 * (np.float64(j0[i]) + np.float64(j1[i]))
-        k = k_max * min(1.0, jm * inv_iref)
-        a = _exp_neg(k * dt)
+        k = km * min(np.float32(1.0), (j0[i] + j1[i]) * ir)
+        a = _exp_neg32(k * dt)
         sk = s / k
-        B = y0[i] - ua + sk
+        B = ya - ua + sk
         yb = ub - sk + B * a
         y1[i] = yb
-        d = np.float64(drift[i])
-        w0 = y0[i] + d * t0
-        w1 = yb + d * t1
-        g0 = d + k * (ua - y0[i])  # w' at the two ends
+        d = drift[i]
+        w0 = ya + d * t0f
+        w1 = yb + d * t1f
+        g0 = d + k * (ua - ya)  # w' at the two ends
         g1 = d + k * (ub - yb)
-        h = hi[i]
-        l = lo[i]
+        h = hi[i] - mg
+        l = lo[i] + mg
         # an extremum inside (w' changes sign): w is convex (B > 0) or concave (B < 0), so the
         # tangents at the two ends meet beyond the extremum value: a bound without a log
         # (they meet at w0 + g0 (w1 - w0 - g1 dt) / (g0 - g1); g0 - g1 < 0 when convex, > 0 when
         # concave, so "beyond the threshold" needs no division)
-        ext = np.uint8(g0 > 0.0) ^ np.uint8(g1 > 0.0)
-        thr = l if B > 0.0 else h
+        ext = np.uint8(g0 > 0) ^ np.uint8(g1 > 0)
+        thr = l if B > 0 else h
         beyond = np.uint8(g0 * (w1 - w0 - g1 * dt) >= (thr - w0) * (g0 - g1))
         flag[i] = (np.uint8(w0 >= h) | np.uint8(w1 >= h) | np.uint8(w0 <= l) | np.uint8(w1 <= l)
                    | (ext & beyond))
@@ -151,13 +179,17 @@ def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, in
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def pass_a_plain(u1, u0, drift, hi, lo, flag, t0, t1):
-    """Vectorised pass, no low-pass (y = u): flag the pixels whose w leaves (lo, hi)."""
+    """Vectorised pass in float32, no low-pass (y = u): flag the pixels whose w comes within MARGIN
+    of a threshold at an end."""
+    t0f = np.float32(t0)
+    t1f = np.float32(t1)
+    mg = np.float32(MARGIN)
     for i in range(u1.shape[0]):
-        d = np.float64(drift[i])
-        w0 = np.float64(u0[i]) + d * t0
-        w1 = np.float64(u1[i]) + d * t1
-        h = hi[i]
-        l = lo[i]
+        d = drift[i]
+        w0 = u0[i] + d * t0f
+        w1 = u1[i] + d * t1f
+        h = hi[i] - mg
+        l = lo[i] + mg
         flag[i] = np.uint8(w0 >= h) | np.uint8(w1 >= h) | np.uint8(w0 <= l) | np.uint8(w1 <= l)
 
 
@@ -199,8 +231,8 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, y1_arr, t0, t1,
             u0 = np.float64(u_st[i])
             u1 = np.float64(u1_arr[i])
             j1 = np.float64(j1_arr[i])
-            y0 = y_st[i]
-            d = drift[i]
+            y0 = np.float64(y_st[i])
+            d = np.float64(drift[i])
             R = ref[i]
             tr = t_rel[i]
             has_shot = sp < n_shot and shot_pix[sp] == i
@@ -218,7 +250,7 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, y1_arr, t0, t1,
                 s = 0.0
                 k = 1.0
                 B = 0.0
-            y1 = y1_arr[i]
+            y1 = np.float64(y1_arr[i])
             if tr > t1 and not has_shot:
                 continue  # blind the whole interval
             w0 = y0 + d * t0
