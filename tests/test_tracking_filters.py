@@ -171,3 +171,12 @@ def test_evidence_gate_reports_hidden_marker_as_nan():
     assert np.all(np.isnan(gated.xy[gone, 0, 0]))
     seen = plain.t_us >= 10_000
     assert np.all(np.linalg.norm(gated.xy[seen, 1:] - CORNERS[1:], axis=2) < 1.0)
+
+
+def test_unsorted_events_give_the_same_track():
+    ev, _ = synthetic_leds(50_000, CORNERS, noise_hz=5.0, rng=9)
+    ev = ev[np.unique(ev["t"], return_index=True)[1]]  # distinct times: sorting restores the order exactly
+    shuffled = ev[np.random.default_rng(0).permutation(len(ev))]
+    a = track(ev, DEFAULT_PERIODS_US, seed=3, t0_us=0, t1_us=50_000)
+    b = track(shuffled, DEFAULT_PERIODS_US, seed=3, t0_us=0, t1_us=50_000)
+    assert np.isfinite(a[1][10:]).all() and np.array_equal(a[1], b[1], equal_nan=True)

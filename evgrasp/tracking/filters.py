@@ -12,6 +12,7 @@ the front and leave at the back).  Per marker l, each cycle:
   w ← w·(ET + α·ES) (eq. 6; α = 0 for the general particle filter), normalised
   resampling if N_eff = 1/Σw² < Th_eff·N_s (eq. 11)
   estimate = Σ w x.
+The random-walk steps come from a table of standard normals drawn once per run (see run_tracker).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ import numpy as np
 from evgrasp.events import check_events
 from evgrasp.markers import check_periods
 from evgrasp.tracking.evidence import TRIANGLE_HALF_BASE_SIGMA, _slide, _window_state
-from evgrasp.tracking.intervals import transition_intervals
+from evgrasp.tracking.intervals import _is_sorted, transition_intervals
 
 __all__ = ["TrackerParams", "TrackResult", "track", "run_tracker"]
 
@@ -300,6 +301,8 @@ def run_tracker(events, periods_us, method="smp", params=None, seed=0, width=240
         raise ValueError("params must be a TrackerParams (or None for the paper's values)")
     periods = np.asarray(check_periods(periods_us), dtype=np.float64)
     check_events(events, width, height)
+    if len(events) > 1 and not _is_sorted(events["t"]):
+        events = events[np.argsort(events["t"], kind="stable")]
     rng = np.random.default_rng(seed)
     window_us = int(round(params.window_ms * 1000))
     step_us = int(round(params.step_ms * 1000))
@@ -340,8 +343,9 @@ def run_tracker(events, periods_us, method="smp", params=None, seed=0, width=240
 
 
 def track(events, periods_us, method="smp", params=None, seed=0, width=240, height=180, t0_us=None, t1_us=None):
-    """Track the LED markers (Algorithm 1).  Returns (t_us (K,) int64 cycle times (window centre minus half
-    the mean period),
-    xy (K, L, 2) float64 pixels, NaN where the filter has no estimate).  See :func:`run_tracker`."""
+    """Track the LED markers (Algorithm 1).
+
+    Returns t_us (K,) int64 cycle times (window centre less half the mean period) and xy (K, L, 2) float64
+    pixels, NaN where the filter has no estimate.  See :func:`run_tracker`."""
     r = run_tracker(events, periods_us, method, params, seed, width, height, t0_us, t1_us)
     return r.t_us, r.xy
