@@ -259,11 +259,15 @@ def register_points(pts, params: HomographyParams = HomographyParams(), ref_inde
 
     pts: (C, P, 2) tracked points of one plane (the eight LEDs), NaN where a point
     is not seen (occluded, or no tracking evidence).  ref_index: the reference
-    frame (default: the first frame with the most points).  Two passes: (1)
-    H_k from the points seen in both the reference and frame k; (2) points not
-    seen in the reference are placed there as the mean of H_k^-1 p_k over the
-    frames that see them, weighted by 1/σ_k² (σ_k from :func:`propagation_std`,
-    ``sigma_px`` the tracking noise), and H_k is re-estimated from all points (RANSAC).
+    frame (default: the first frame with the most points).  Up to three passes:
+    (1) H_k from the points seen in both the reference and frame k; (2) points
+    not seen in the reference, and reference points whose median residual over
+    the other frames exceeds ``ransac_px`` (a wrong lock), are placed there as
+    the mean of H_k^-1 p_k over the frames that see them (those within
+    ``ransac_px`` of the median), weighted by 1/σ_k² (σ_k from
+    :func:`propagation_std`, ``sigma_px`` the tracking noise); (3) H_k is
+    re-estimated from all points (RANSAC).  A reference point still inconsistent
+    after that is dropped (NaN) rather than propagated.
     Returns (H (C, 3, 3) reference -> frame k, NaN where undetermined, identity at
     the reference; ref (P, 2) reference positions, NaN if a point is never seen;
     ref_index).  ``apply_homography(H, ref)`` then gives every point in every frame.
@@ -279,12 +283,17 @@ def register_points(pts, params: HomographyParams = HomographyParams(), ref_inde
     if C == 0:
         return H, np.full((P, 2), np.nan), ref_index
     ref = p[ref_index].copy()
-    for _ in range(2):
+    for it in range(3):
         H = homographies(ref, p, params)
         H[ref_index] = np.eye(3)
         okH = np.all(np.isfinite(H), axis=(1, 2))
+        if it == 2 or not okH.any():
+            break
         missing = ~np.all(np.isfinite(ref), axis=-1)
-        if not missing.any() or not okH.any():
+        # a reference point the other frames disagree with (the tracker locked on something else there)
+        # is re-estimated like a missing one
+        missing |= _inconsistent(H, ref, p, seen, ref_index, params.ransac_px)
+        if not missing.any():
             break
         Hinv = np.full_like(H, np.nan)
         Hinv[okH] = np.linalg.inv(H[okH])
@@ -295,11 +304,32 @@ def register_points(pts, params: HomographyParams = HomographyParams(), ref_inde
                 continue
             back = np.stack([apply_homography(Hinv[k], p[k, l][None])[0] for k in ks])
             guess = np.median(back, axis=0)
+            near = np.linalg.norm(back - guess, axis=-1) <= params.ransac_px  # robust to wrong locks
+            ks, back = ks[near], back[near]
             sd = propagation_std(H[ks], ref, p[ks], guess[None], sigma_px, params.ransac_px)[:, 0]
             w = np.where(np.isfinite(sd), 1.0 / np.maximum(sd, 1e-3) ** 2, 0.0)
             new[l] = (w[:, None] * back).sum(axis=0) / w.sum() if w.sum() > 0 else guess
         ref = new
+    # a reference point the frames still disagree with cannot be trusted: drop it
+    bad = _inconsistent(H, ref, p, seen, ref_index, params.ransac_px)
+    if bad.any():
+        ref[bad] = np.nan
+        H = homographies(ref, p, params)
+        H[ref_index] = np.eye(3)
     return H, ref, ref_index
+
+
+def _inconsistent(H, ref, p, seen, ref_index, tol_px) -> np.ndarray:
+    """(P,) True where a reference point's median residual over the other frames that see it exceeds tol_px."""
+    okH = np.all(np.isfinite(H), axis=(1, 2))
+    out = np.zeros(ref.shape[0], dtype=bool)
+    for l in np.flatnonzero(np.all(np.isfinite(ref), axis=-1)):
+        ks = np.flatnonzero(okH & seen[:, l])
+        ks = ks[ks != ref_index]
+        if ks.size:
+            res = np.linalg.norm(apply_homography(H[ks], ref[l][None])[:, 0] - p[ks, l], axis=-1)
+            out[l] = np.median(res) > tol_px
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -65,6 +65,9 @@ class DatasetParams:
     least this fraction of that marker's 90th-percentile evidence over the step (and above Th_l, eq. 9).
     An occluded marker keeps a stale estimate with little evidence (twin episodes: visible cycles at
     >= ~0.5 of the 90th percentile, 5th percentile; occluded ones ~0.05, median).
+    min_separation_px: two markers of one layout closer than this in a cycle are "tracked together" (the
+    paper's failure criterion, Section III-D): the one with less relative evidence is dropped there.  The
+    LEDs of a layout are >= 1 cm apart on the table, > 5 px in the image.
     track_sigma_px: the tracked LEDs' noise per coordinate (twin episodes: median error 0.15-0.3 px
     on visible cycles), propagated through each homography (:func:`evgrasp.annotate.propagation_std`).
     max_std_px: a recovered LED or a propagated grasp corner whose predicted error exceeds this is
@@ -85,6 +88,7 @@ class DatasetParams:
     tracker: TrackerParams | None = None
     sync: SyncParams = SyncParams()
     min_evidence: float = 0.3
+    min_separation_px: float = 3.0
     track_sigma_px: float = 0.3
     max_std_px: float = 1.5
     smooth_leds: SmoothParams | None = SmoothParams()
@@ -98,8 +102,8 @@ class DatasetParams:
             raise ValueError(f"track_method must be 'smp' or 'pf', got {self.track_method!r}")
         if not self.min_evidence >= 0:
             raise ValueError(f"min_evidence must be >= 0 (a fraction of the strong-evidence level), got {self.min_evidence}")
-        if not (self.track_sigma_px > 0 and self.max_std_px > 0):
-            raise ValueError("track_sigma_px and max_std_px must be positive pixels")
+        if not (self.track_sigma_px > 0 and self.max_std_px > 0 and self.min_separation_px >= 0):
+            raise ValueError("track_sigma_px and max_std_px must be positive pixels, min_separation_px >= 0")
         if int(self.k_folds) < 2:
             raise ValueError(f"k_folds must be at least 2 (one fold is the test set), got {self.k_folds}")
 
@@ -166,6 +170,20 @@ def project_many(points_world, world_from_cam, K) -> np.ndarray:
         return pc[..., :2] / pc[..., 2:3] * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
 
 
+def _drop_merged(xy: np.ndarray, score: np.ndarray, min_sep_px: float) -> np.ndarray:
+    """Two markers tracked together (closer than min_sep_px, the paper's tracking failure) cannot both be
+    right: in each such cycle keep the one with the higher relative evidence.  xy (K, L, 2), score (K, L)."""
+    out = xy.copy()
+    L = xy.shape[1]
+    for a in range(L):
+        for b in range(a + 1, L):
+            d = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
+            close = d < min_sep_px
+            out[close & (score[:, a] < score[:, b]), a] = np.nan
+            out[close & (score[:, a] >= score[:, b]), b] = np.nan
+    return out
+
+
 def _nearest_rows(t_src, t_query) -> np.ndarray:
     t_src = np.asarray(t_src)
     j = np.clip(np.searchsorted(t_src, t_query), 1, len(t_src) - 1)
@@ -215,6 +233,7 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             # a marker without evidence (occluded, out of view) keeps a stale estimate: drop it
             strong = np.percentile(r.evidence, 90, axis=0) if len(r.t_us) else np.zeros(len(periods))
             xy = np.where((r.evidence >= np.maximum(params.min_evidence * strong, th))[..., None], r.xy, np.nan)
+            xy = _drop_merged(xy, r.evidence / np.maximum(strong, 1e-12), params.min_separation_px)
             smoothed[layout] = (r.t_us, xy if params.smooth_leds is None else
                                 smooth_tracks(xy, params.smooth_leds, seed=track_seed + 10 + k))
         out = {k: [] for k in ("frames/merged", "frames/t0_us", "frames/t1_us", "frames/lighting")}
@@ -244,7 +263,9 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             filled = apply_homography(Hk, ref8)
             sd8 = propagation_std(Hk, ref8, led8, ref8, params.track_sigma_px, params.multi.homography.ransac_px)
             filled[~(sd8 <= params.max_std_px)] = np.nan
-            led8_lab = np.where(np.isfinite(led8), led8, filled)  # seen LEDs as tracked, the others recovered
+            # seen LEDs as tracked where the homography agrees, the others recovered through it
+            agree = np.linalg.norm(led8 - apply_homography(Hk, ref8), axis=-1) <= params.multi.homography.ransac_px
+            led8_lab = np.where(agree[..., None], led8, filled)
             # 4) single grasps: tracked and ground truth, reshaped (Section IV-B)
             single = {"tracked": {}, "gt": {}}
             for li, layout in enumerate(("good", "bad")):

@@ -279,3 +279,18 @@ def test_smoothing_relocks_after_a_long_gap():
     s = smooth_tracks(z, SmoothParams(), seed=0)
     err = np.linalg.norm(s - true, axis=-1)[:, 0]
     assert np.nanmax(err[300:]) < 2.0 and np.nanmax(err[:200]) < 2.0
+
+
+def test_register_points_survives_a_wrong_lock_in_the_reference():
+    from evgrasp.annotate import register_points
+    rng = np.random.default_rng(14)
+    C = 200
+    Hs = np.stack([np.array([[np.cos(a), -np.sin(a), 10 * a], [np.sin(a), np.cos(a), 5 * a], [1e-4 * a, 0, 1]])
+                   for a in np.linspace(0, 0.3, C)])
+    leds0 = _two_layouts(rng)
+    true = apply_homography(Hs, leds0)
+    obs = true + rng.normal(0, 0.1, true.shape)
+    obs[:20, 3] = np.nan  # unseen in the reference
+    obs[:40, 5] += 40.0  # point 5 locked 40 px off during the first 40 frames (the reference among them)
+    H, ref, r = register_points(obs, ref_index=10)
+    assert np.linalg.norm(ref[5] - true[10, 5]) < 0.5 and np.linalg.norm(ref[3] - true[10, 3]) < 0.5
