@@ -307,6 +307,14 @@ def test_bad_frames_raise(bad):
         em.feed(0, bad)
 
 
+@pytest.mark.parametrize("bad", [np.full((18, 24), np.nan), np.full((18, 24), math.log(EPS) - 0.1),
+                                 np.full((18, 24), np.inf), np.zeros((18, 24), np.int64)])
+def test_bad_log_frames_raise(bad):
+    em = DVSEmulator(24, 18)
+    with pytest.raises(ValueError):
+        em.feed_log(0, bad)
+
+
 def test_bad_times_and_params_raise():
     em = DVSEmulator(24, 18)
     em.feed(100, np.ones((18, 24)))

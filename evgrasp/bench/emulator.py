@@ -61,17 +61,22 @@ def make_scene(n_frames: int, dt_us: int, seed: int = 0):
     return samples
 
 
-def run(n_frames: int = 2000, dt_us: int = 200, preset: str = "davis240", seed: int = 0) -> dict:
+def run(n_frames: int = 2000, dt_us: int = 200, preset: str = "davis240", seed: int = 0,
+        log_input: bool = False) -> dict:
     params = DVSParams.davis240() if preset == "davis240" else DVSParams.ideal()
     samples = make_scene(n_frames, dt_us, seed)
+    if log_input:  # frames as log(I + eps), fed with feed_log (what the recorder does)
+        samples = [(t, np.log(f + np.float32(params.eps))) for t, f in samples]
     em = DVSEmulator(W, H, params, seed=seed)
-    em.feed(*samples[0])  # compile / warm up on a throwaway emulator
-    em.feed(samples[1][0], samples[1][1])
+    feed = em.feed_log if log_input else em.feed
+    feed(*samples[0])  # compile / warm up on a throwaway emulator
+    feed(samples[1][0], samples[1][1])
     em = DVSEmulator(W, H, params, seed=seed)
+    feed = em.feed_log if log_input else em.feed
     n_ev = 0
     t0, c0 = time.perf_counter(), time.process_time()
     for t_us, frame in samples:
-        n_ev += len(em.feed(t_us, frame))
+        n_ev += len(feed(t_us, frame))
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     sim_s = (samples[-1][0] - samples[0][0]) * 1e-6
@@ -120,6 +125,7 @@ def main(argv=None):
     ap.add_argument("--dt-us", type=int, default=200, help="sample interval, us (default 200)")
     ap.add_argument("--preset", choices=("davis240", "ideal"), default="davis240")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--log", action="store_true", help="feed log(I + eps) frames with feed_log")
     ap.add_argument("--led", action="store_true", help="print the LED frequency-selection table instead")
     a = ap.parse_args(argv)
     if a.led:
@@ -129,8 +135,9 @@ def main(argv=None):
         for T, f, cov, med in led_table(params):
             print(f"  {T:9d}  {f:9.3f}  {cov:8.3f}  {med:18.0f}")
         return
-    r = run(a.frames, a.dt_us, a.preset, a.seed)
-    print(f"emulator {W}x{H}, preset {a.preset}, {r['samples']} samples over {r['sim_s']:.3f} sim s")
+    r = run(a.frames, a.dt_us, a.preset, a.seed, a.log)
+    print(f"emulator {W}x{H}, preset {a.preset}, {'feed_log' if a.log else 'feed'}, "
+          f"{r['samples']} samples over {r['sim_s']:.3f} sim s")
     print(f"  frames/s (wall)      {r['frames_per_s']:10.0f}")
     print(f"  frames/s (CPU time)  {r['frames_per_cpu_s']:10.0f}   (process time; differs from wall on a busy machine)")
     print(f"  events/s (wall)      {r['events_per_wall_s']:10.0f}")

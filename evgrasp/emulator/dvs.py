@@ -6,7 +6,7 @@ import numbers
 
 import numpy as np
 
-from evgrasp.emulator.kernels import TWO_PI, add_eps_checked, advance
+from evgrasp.emulator.kernels import TWO_PI, add_eps_checked, advance, copy_checked_log
 from evgrasp.emulator.params import DVSParams
 from evgrasp.events import EVENT_DTYPE, empty_events
 
@@ -146,14 +146,14 @@ class DVSEmulator:
         """Like :meth:`feed` with log(I + eps) precomputed (the same ``params.eps``)."""
         t_us = self._check_time(t_us)
         log_frame = self._check_frame(log_frame, "log_frame")
-        lo, hi = float(log_frame.min()), float(log_frame.max())
-        if not (lo >= math.log(self.params.eps) - 1e-6 and hi < math.inf):
-            raise ValueError(
-                f"log_frame must be log(I + eps) with I >= 0, finite and >= log(eps)={math.log(self.params.eps):.4g} "
-                f"(got min {lo}, max {hi})"
-            )
+        flat = np.ascontiguousarray(log_frame).reshape(-1)
         u, j = self._free_buffers()
-        np.copyto(u, log_frame.reshape(-1))  # becomes state: never keep a view of the caller's array
+        # u becomes state: a copy, never a view of the caller's array
+        if copy_checked_log(flat, u, np.float32(math.log(self.params.eps) - 1e-6)):
+            raise ValueError(
+                f"log_frame must be log(I + eps) with I >= 0: finite and >= log(eps)={math.log(self.params.eps):.4g} "
+                f"(got min {np.min(flat)}, max {np.max(flat)})"
+            )
         p = self.params
         if p.cutoff_hz > 0 or p.shot_rate_hz > 0:
             np.exp(u, out=j)

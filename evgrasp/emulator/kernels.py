@@ -115,6 +115,17 @@ def add_eps_checked(frame, bits, neg_zero, eps, out):
     return m
 
 
+@njit(cache=True)
+def copy_checked_log(src, dst, lo_bound):
+    """dst = src; returns how many values are not in [lo_bound, inf) (NaN included).  One pass."""
+    bad = 0
+    for i in range(src.shape[0]):
+        v = src[i]
+        dst[i] = v
+        bad += np.int64(not (v >= lo_bound and v < np.inf))
+    return bad
+
+
 @njit(cache=True, inline="always", fastmath=True)
 def _exp_neg32(x):
     """exp(-x) in float32 for x >= 0, branch-free: exp(-x / 16) by Taylor (degree 9), squared 4 times;
