@@ -22,7 +22,7 @@ from evgrasp.emulator import DVSEmulator, DVSParams
 from evgrasp.events import concat_events
 from evgrasp.io import EpisodeWriter
 
-__all__ = ["SamplingParams", "episode_seed", "switch_times", "stream_events", "record_episode"]
+__all__ = ["SamplingParams", "episode_seed", "switch_times", "scene_cuts", "stream_events", "record_episode"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +82,22 @@ def switch_times(rig, t0_us: int, t1_us: int) -> np.ndarray:
         after = np.array([rig.led_state(x) for x in t])
         t = t[np.any(before != after, axis=1)]
     return t
+
+
+def scene_cuts(rig) -> np.ndarray:
+    """Instants c where the scene jumps between c - 1 and c: LEDs placed or removed at the LED steps'
+    bounds, the room lighting switched (``rig.lighting_at``) in the gaps.  Renders are forced at
+    c - 1 and c so those jumps take 1 us, as they would in the room, instead of a whole interval."""
+    cuts = set()
+    for s in rig.steps:
+        if s.leds is not None:
+            cuts.update((s.t_start_us, s.t_end_us))
+    for a, b in zip(rig.steps[:-1], rig.steps[1:]):
+        if a.lighting != b.lighting:
+            c = int(np.ceil((a.t_end_us + b.t_start_us) / 2))
+            assert rig.lighting_at(c - 1) == a.lighting and rig.lighting_at(c) == b.lighting
+            cuts.add(c)
+    return np.array(sorted(c for c in cuts if 0 < c <= rig.duration_us), dtype=np.int64)
 
 
 class _Recorder:
@@ -179,8 +195,13 @@ def stream_events(rig, *, seed: int, dvs: DVSParams | None = None, sampling: Sam
     rec.feed(t_prev, rec.frame(prev[0], prev, rig.led_state(t_prev)), [])  # sets the reference levels
     pending: list = []
     next_flush = t_prev + sampling.flush_ms * 1000
+    cuts = scene_cuts(rig)
+    forced = np.unique(np.concatenate([cuts - 1, cuts]))
     while t_prev < t1_us:
         t_next = min(t_prev + sampling.max_dt_us, t1_us)
+        i = np.searchsorted(forced, t_prev, side="right")
+        if i < len(forced) and forced[i] < t_next:
+            t_next = int(forced[i])
         cur = rec.sample(t_next)
         rec.interval(t_prev, prev, t_next, cur, pending)
         if t_next >= next_flush or t_next >= t1_us:

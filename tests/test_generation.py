@@ -12,8 +12,8 @@ from evgrasp.generation import RunConfig, generate, plan_episodes, verify
 from evgrasp.io import episode_path
 
 ROOT = Path(__file__).resolve().parent.parent
-# A short protocol: four 0.2 s steps, small motion.  Previews off to keep the test quick.
-TINY = (("motion_period_s", 0.1), ("gap_s", 0.02), ("settle_s", 0.2))
+# A short protocol: four 0.6 s steps, small motion the arm can follow.  Previews off to keep the test quick.
+TINY = (("motion_period_s", 0.3), ("tilt_deg", 3.0), ("yaw_deg", 3.0), ("gap_s", 0.02), ("settle_s", 0.2))
 
 
 def tiny(objects=2, **kw):

@@ -14,7 +14,7 @@ from evgrasp.emulator import DVSEmulator
 def rig():
     from sim.envs import GraspRig, RigConfig
 
-    cfg = dataclasses.replace(RigConfig.smoke(), motion_period_s=0.1, gap_s=0.02, settle_s=0.2)
+    cfg = dataclasses.replace(RigConfig.smoke(), motion_period_s=0.3, tilt_deg=3.0, yaw_deg=3.0, gap_s=0.02, settle_s=0.2)
     return GraspRig(cfg, seed=5)
 
 
@@ -44,8 +44,9 @@ def test_composited_frames_equal_brute_force_renders(rig):
 def static_rig():
     from sim.envs import GraspRig, RigConfig
 
-    cfg = dataclasses.replace(RigConfig.smoke(), motion_period_s=0.1, gap_s=0.02, settle_s=0.2, tilt_deg=0.0,
-                              yaw_deg=0.0)
+    # A low object and a still camera: every LED stays at the same pixels and in view.
+    cfg = dataclasses.replace(RigConfig.smoke(), object_name="torus_00", motion_period_s=0.1, gap_s=0.02,
+                              settle_s=0.2, tilt_deg=0.0, yaw_deg=0.0)
     return GraspRig(cfg, seed=5)
 
 
@@ -55,11 +56,10 @@ def test_ideal_sensor_fires_at_the_exact_blink_edges(static_rig, tmp_path):
     with EpisodeFile(tmp_path / "e.h5") as f:
         assert f.attrs["object"] == static_rig.config.object_name and f.steps[0].name == "led_good"
         s = f.step("led_good")
-        ev = f.events(s.t_start_us, s.t_end_us)
+        ev = f.events(s.t_start_us + 1, s.t_end_us - 1)  # the LEDs are placed and removed at the bounds
         k_mid = (s.t_start_us + s.t_end_us) // 2000
+        assert f.gt("led_visible")[k_mid].all()
         for k in range(4):
-            if not f.gt("led_visible")[k_mid, k]:
-                continue
             period, phase = int(f.scene("led_period_us")[k]), int(f.scene("led_phase_us")[k])
             x, y = np.round(f.gt("led_px")[k_mid, k]).astype(int)
             px = ev[(ev["x"] == x) & (ev["y"] == y)]
