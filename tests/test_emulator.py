@@ -389,3 +389,74 @@ def test_led_period_sweep_matches_paper_trend():
         good[T] = np.mean(np.abs(d - T) <= 0.05 * T)
     assert all(good[T] >= 0.9 for T in (2500, 3000, 3800, 5000)), good
     assert good[1500] < 0.85 and good[2000] < 0.9, good
+
+
+def _brute_force(samples, em, h=0.25):
+    """Independent reference for the deterministic model (low-pass, mismatch, refractory with reset at
+    release, leak): every pixel stepped on a fine grid of h us with the exact solution of each
+    interval; a crossing is timed by linear interpolation within the grid step.  Uses the emulator's
+    fixed pattern (thresholds, leak drift, leak phase).  Returns sorted (t, pixel, p) tuples."""
+    p = em.params
+    c_on, c_off, drift, phase = em._c_on, em._c_off, em._drift.astype(float), em._leak_phase
+    k_max = 2 * math.pi * p.cutoff_hz * 1e-6
+    T = np.array([t for t, _ in samples], float) - samples[0][0]
+    J = np.array([f.reshape(-1).astype(np.float32) + np.float32(p.eps) for _, f in samples], float)
+    U = np.log(J)
+    y = U[0].copy()
+    R = y - phase * c_on
+    t_rel = np.full(len(y), -np.inf)
+    out = []
+    for n in range(len(T) - 1):
+        t0, dt = T[n], T[n + 1] - T[n]
+        if dt == 0:
+            continue
+        s = (U[n + 1] - U[n]) / dt
+        k = k_max * np.minimum(1.0, 0.5 * (J[n] + J[n + 1]) / p.i_ref)
+        B = y - U[n] + s / k
+        w_at = lambda tau: U[n] + s * tau - s / k + B * np.exp(-k * tau) + drift * (t0 + tau)
+        taus = np.arange(1, int(round(dt / h)) + 1) * h
+        w_prev = w_at(0.0)
+        for tau in taus:
+            w = w_at(tau)
+            rel = (t_rel > t0 + tau - h) & (t_rel <= t0 + tau)  # reset released in this grid step
+            if rel.any():
+                R[rel] = w_at(np.where(rel, t_rel - t0, 0.0))[rel]
+            free = t_rel <= t0 + tau
+            for up in (True, False):
+                thr = R + c_on if up else R - c_off
+                hit = free & ((w >= thr) if up else (w <= thr))
+                for i in np.flatnonzero(hit):
+                    lo = max(tau - h, t_rel[i] - t0)
+                    w_lo = w_prev[i] if lo == tau - h else R[i]
+                    te = lo + (tau - lo) * (thr[i] - w_lo) / (w[i] - w_lo)
+                    out.append((t0 + te, i, 1 if up else 0))
+                    t_rel[i] = t0 + te + p.refractory_us
+                    free[i] = False
+            w_prev = w
+        y = U[n + 1] - s / k + B * np.exp(-k * dt)
+    return sorted(out, key=lambda e: (e[1], e[0]))
+
+
+def test_default_model_matches_brute_force_reference():
+    """Every non-ideality on but shot noise (random): the two-pass kernel gives the same events as a
+    fine-grid simulation, none missed by the flagging pass."""
+    rng = np.random.default_rng(11)
+    H, W = 4, 5
+    base, amp = rng.uniform(0.05, 1.0, (H, W)), rng.uniform(0.3, 1.5, (H, W))
+    freq, ph = rng.uniform(0.2, 1.2, (H, W)), rng.uniform(0, 6.3, (H, W))
+    samples = []
+    for t in range(0, 6001, 100):
+        f = base * np.exp(amp * np.sin(2 * math.pi * freq * t / 1000 + ph))
+        samples.append((t, f))
+        if t == 3000:  # a step too
+            samples.append((t, f * 3.0))
+            base = base * 3.0
+    params = DVSParams.davis240().replace(shot_rate_hz=0.0, leak_rate_hz=200.0)
+    em = DVSEmulator(W, H, params, seed=3)
+    ev = np.concatenate([em.feed(t, f) for t, f in samples])
+    ref = _brute_force(samples, em)
+    got = sorted(zip(ev["t"].tolist(), (ev["y"].astype(int) * W + ev["x"]).tolist(), ev["p"].tolist()),
+                 key=lambda e: (e[1], e[0]))
+    assert len(got) == len(ref) > 100
+    assert [g[1:] for g in got] == [r[1:] for r in ref]
+    assert max(abs(g[0] - r[0]) for g, r in zip(got, ref)) <= 1.0
