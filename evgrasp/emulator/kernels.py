@@ -17,6 +17,10 @@ Per pixel, over an interval [t0, t1] (microseconds since the first sample):
 
 An interval with t1 == t0 is a step: the input jumps; without the low-pass every crossing is
 at t0, with it y is continuous and nothing happens until time passes.
+
+``advance`` runs one interval: pass A (vectorised, float32) updates y and flags every pixel that
+may fire; shot-noise candidates are thinned and flagged; pass B (float64) times the events of the
+flagged pixels only; the events are packed and sorted by time.
 """
 from __future__ import annotations
 
