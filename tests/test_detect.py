@@ -267,3 +267,22 @@ def test_public_api_names_exist():
                           ("data", "infer", "train", "evaluate", "model", "loss", "priors", "synthetic")]:
         for name in mod.__all__:
             assert hasattr(mod, name), f"{mod.__name__}.{name}"
+
+
+def test_fused_batchnorm_gives_same_outputs():
+    from evgrasp.detect.infer import fuse_batchnorm
+    torch.manual_seed(0)
+    net = build_detector(TINY)
+    for m in net.modules():  # non-trivial BatchNorm statistics and affine parameters
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-1, 1)
+            m.running_var.uniform_(0.5, 2)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.5, 0.5)
+    net.eval()
+    fused = fuse_batchnorm(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    x = torch.randn(2, 3, *TINY.input_hw)
+    with torch.no_grad():
+        for a, b in zip(net(x), fused(x)):
+            assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)

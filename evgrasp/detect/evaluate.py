@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -88,16 +89,19 @@ def time_inference(detector: GraspDetector, frames: np.ndarray, n: int = 100, th
     try:
         for f in frames[:5]:
             detector.predict(f)
-        ts = []
+        ts, cs = [], []
         for i in range(n):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             detector.predict(frames[i % len(frames)])
             ts.append(time.perf_counter() - t)
+            cs.append(time.process_time() - c)
     finally:
         torch.set_num_threads(old)
-    ts = np.array(ts) * 1e3
+    ts, cs = np.array(ts) * 1e3, np.array(cs) * 1e3
+    # CPU time of this process: on one thread it is the compute time even when other jobs share the cores.
     return {"threads": threads, "n": n, "mean_ms": float(ts.mean()), "median_ms": float(np.median(ts)),
-            "p90_ms": float(np.percentile(ts, 90))}
+            "p90_ms": float(np.percentile(ts, 90)), "cpu_mean_ms": float(cs.mean()),
+            "cpu_median_ms": float(np.median(cs)), "load_avg_1min": float(os.getloadavg()[0])}
 
 
 def _draw_grasp(ax, corners, lw=1.2, alpha=1.0):
@@ -188,8 +192,9 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source="gt", all
     for r in results["runs"]:
         if "inference" in r:
             t = r["inference"]
-            md += ["", f"Inference ({Path(r['checkpoint']).parent.name}): {t['mean_ms']:.1f} ms mean, "
-                   f"{t['median_ms']:.1f} ms median per frame on {t['threads']} thread(s)."]
+            md += ["", f"Inference ({Path(r['checkpoint']).parent.name}, {t['threads']} thread(s)): wall "
+                   f"{t['mean_ms']:.1f} ms mean / {t['median_ms']:.1f} ms median, CPU time {t['cpu_mean_ms']:.1f} ms "
+                   f"mean / {t['cpu_median_ms']:.1f} ms median per frame (load average {t['load_avg_1min']:.1f})."]
     results["tables"] = table_rows
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "tables.md").write_text("\n".join(md) + "\n")

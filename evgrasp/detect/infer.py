@@ -17,7 +17,7 @@ from .box_utils import decode, label_to_angle, nms, point_form
 from .data import frame_to_tensor
 from .model import DetectorConfig, GraspSSD, build_detector
 
-__all__ = ["Detections", "GraspDetector", "load_checkpoint", "postprocess"]
+__all__ = ["Detections", "GraspDetector", "load_checkpoint", "postprocess", "fuse_batchnorm"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,28 @@ def postprocess(loc: torch.Tensor, conf: torch.Tensor, priors: torch.Tensor, con
     return Detections(grasps, grasp_to_corners(grasps).reshape(-1, 4, 2), scores[kept].double().numpy(), lab)
 
 
+def fuse_batchnorm(net: GraspSSD) -> GraspSSD:
+    """A copy of ``net`` (eval mode) with each BatchNorm folded into the convolution before it (same outputs)."""
+    import copy
+
+    net = copy.deepcopy(net).eval()
+
+    def fold(seq):
+        for i in range(1, len(seq)):
+            conv, bn = seq[i - 1], seq[i]
+            if isinstance(bn, torch.nn.BatchNorm2d) and isinstance(conv, torch.nn.Conv2d):
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                with torch.no_grad():
+                    conv.weight.mul_(scale[:, None, None, None])
+                    conv.bias.copy_((conv.bias - bn.running_mean) * scale + bn.bias)
+                seq[i] = torch.nn.Identity()
+
+    fold(net.vgg)
+    for block in net.extras:
+        fold(block)
+    return net
+
+
 def load_checkpoint(path, map_location="cpu"):
     """(network in eval mode, checkpoint dict). ``path``: a checkpoint file or a run folder (its last.pt)."""
     p = Path(path)
@@ -87,7 +109,7 @@ class GraspDetector:
 
     def __init__(self, net: GraspSSD, score_threshold: float = 0.05, nms_iou: float = 0.45,
                  max_detections: int = 50):
-        self.net = net.eval()
+        self.net = fuse_batchnorm(net) if net.config.batch_norm else net.eval()
         self.config = net.config
         self.score_threshold, self.nms_iou, self.max_detections = score_threshold, nms_iou, max_detections
 
@@ -106,7 +128,7 @@ class GraspDetector:
             raise ValueError(f"a merged frame must be (H, W, 3) uint8 [Frequency, SAE, LIF], got shape {a.shape}")
         return a
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_batch(self, frames: np.ndarray) -> list:
         """(B, H, W, 3) uint8 merged frames -> list of Detections."""
         frames = np.asarray(frames)
@@ -143,14 +165,18 @@ def main(argv=None):
         frames = (rng.random((16, 180, 240, 3)) < 0.05).astype(np.uint8) * 200
     for f in frames[:5]:
         det.predict(f)
-    ts = []
+    ts, cs = [], []
     for i in range(a.n):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         det.predict(frames[i % len(frames)])
         ts.append(time.perf_counter() - t)
-    ts = np.array(ts) * 1e3
+        cs.append(time.process_time() - c)
+    ts, cs = np.array(ts) * 1e3, np.array(cs) * 1e3
+    import os
     print(f"{Path(a.checkpoint)}: input {det.config.input_hw}, width x{det.config.width_mult}, {a.threads} thread(s): "
-          f"mean {ts.mean():.1f} ms, median {np.median(ts):.1f} ms, p90 {np.percentile(ts, 90):.1f} ms per frame")
+          f"wall mean {ts.mean():.1f} ms, median {np.median(ts):.1f} ms, p90 {np.percentile(ts, 90):.1f} ms; "
+          f"CPU time mean {cs.mean():.1f} ms, median {np.median(cs):.1f} ms per frame "
+          f"(load average {os.getloadavg()[0]:.1f})")
 
 
 if __name__ == "__main__":
