@@ -109,9 +109,12 @@ class EpisodeWriter:
         """Write ``/group/<name>`` datasets (nested names like ``led_world/good`` allowed)."""
         for name, a in arrays.items():
             a = np.asarray(a)
-            kw = _COMPRESSION if a.nbytes > 1 << 16 else {}
             if a.dtype.kind == "U":
                 a = a.astype("S")
+            kw = {}
+            if a.nbytes > 1 << 16:  # chunk whole rows along the leading (time) axis: fast time slices
+                rows = max(1, min(len(a), (1 << 18) // max(1, a[0].nbytes)))
+                kw = dict(chunks=(rows,) + a.shape[1:], **_COMPRESSION)
             self.f.create_dataset(f"{group}/{name}", data=a, **kw)
 
     def close(self, duration_us: int) -> Path:

@@ -246,6 +246,8 @@ def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampli
             "led_period_us": np.asarray(rig.led_periods_us, dtype=np.int64),
             "led_phase_us": np.asarray(rig.led_phase_us, dtype=np.int64),
             "grasps_world": rig.grasps_world, "grasps_good": np.asarray(rig.grasps_good, dtype=bool),
+            "grasps_reason": np.asarray(rig.grasps_reason, dtype="S16"),
+            "led_grasp_index": np.asarray([rig.grasp_index["good"], rig.grasp_index["bad"]], dtype=np.int64),
         })
         gt_s = time.perf_counter() - t
         n = w.n_events
