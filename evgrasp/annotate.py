@@ -267,7 +267,8 @@ def register_points(pts, params: HomographyParams = HomographyParams(), ref_inde
     ``ransac_px`` of the median), weighted by 1/σ_k² (σ_k from
     :func:`propagation_std`, ``sigma_px`` the tracking noise); (3) H_k is
     re-estimated from all points (RANSAC).  A reference point still inconsistent
-    after that is dropped (NaN) rather than propagated.
+    after that, or seen in fewer than 10 % of the frames with a homography, is
+    dropped (NaN) rather than propagated.
     Returns (H (C, 3, 3) reference -> frame k, NaN where undetermined, identity at
     the reference; ref (P, 2) reference positions, NaN if a point is never seen;
     ref_index).  ``apply_homography(H, ref)`` then gives every point in every frame.
@@ -319,14 +320,18 @@ def register_points(pts, params: HomographyParams = HomographyParams(), ref_inde
     return H, ref, ref_index
 
 
-def _inconsistent(H, ref, p, seen, ref_index, tol_px) -> np.ndarray:
-    """(P,) True where a reference point's median residual over the other frames that see it exceeds tol_px."""
+def _inconsistent(H, ref, p, seen, ref_index, tol_px, min_support: float = 0.1) -> np.ndarray:
+    """(P,) True where a reference point cannot be trusted: its median residual over the other frames
+    that see it exceeds tol_px, or fewer than ``min_support`` of the frames with a homography see it
+    (a marker seen only in a few frames, the reference among them, is more likely a wrong lock)."""
     okH = np.all(np.isfinite(H), axis=(1, 2))
     out = np.zeros(ref.shape[0], dtype=bool)
     for l in np.flatnonzero(np.all(np.isfinite(ref), axis=-1)):
         ks = np.flatnonzero(okH & seen[:, l])
         ks = ks[ks != ref_index]
-        if ks.size:
+        if ks.size < min_support * max(int(okH.sum()) - 1, 0):
+            out[l] = True
+        elif ks.size:
             res = np.linalg.norm(apply_homography(H[ks], ref[l][None])[:, 0] - p[ks, l], axis=-1)
             out[l] = np.median(res) > tol_px
     return out

@@ -66,7 +66,7 @@ class DatasetParams:
     An occluded marker keeps a stale estimate with little evidence (twin episodes: visible cycles at
     >= ~0.5 of the 90th percentile, 5th percentile; occluded ones ~0.05, median).
     min_separation_px: two markers of one layout closer than this in a cycle are "tracked together" (the
-    paper's failure criterion, Section III-D): the one with less relative evidence is dropped there.  The
+    paper's failure criterion, Section III-D): both are dropped there.  The
     LEDs of a layout are >= 1 cm apart on the table, > 5 px in the image.
     track_sigma_px: the tracked LEDs' noise per coordinate (twin episodes: median error 0.15-0.3 px
     on visible cycles), propagated through each homography (:func:`evgrasp.annotate.propagation_std`).
@@ -170,17 +170,20 @@ def project_many(points_world, world_from_cam, K) -> np.ndarray:
         return pc[..., :2] / pc[..., 2:3] * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
 
 
-def _drop_merged(xy: np.ndarray, score: np.ndarray, min_sep_px: float) -> np.ndarray:
-    """Two markers tracked together (closer than min_sep_px, the paper's tracking failure) cannot both be
-    right: in each such cycle keep the one with the higher relative evidence.  xy (K, L, 2), score (K, L)."""
-    out = xy.copy()
+def _drop_merged(xy: np.ndarray, min_sep_px: float) -> np.ndarray:
+    """Two markers tracked together (closer than min_sep_px: the paper's tracking failure, Section III-D)
+    cannot both be right, and which one is cannot be told from the evidence (a set that lost its LED
+    relocks on a neighbour's pixels with strong evidence): both are dropped in such cycles.
+    xy (K, L, 2) -> (K, L, 2)."""
     L = xy.shape[1]
+    merged = np.zeros(xy.shape[:2], dtype=bool)
     for a in range(L):
         for b in range(a + 1, L):
-            d = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
-            close = d < min_sep_px
-            out[close & (score[:, a] < score[:, b]), a] = np.nan
-            out[close & (score[:, a] >= score[:, b]), b] = np.nan
+            close = np.linalg.norm(xy[:, a] - xy[:, b], axis=-1) < min_sep_px
+            merged[:, a] |= close
+            merged[:, b] |= close
+    out = xy.copy()
+    out[merged] = np.nan
     return out
 
 
@@ -233,7 +236,7 @@ def process_episode(path, params: DatasetParams = DatasetParams(), seed: int = 0
             # a marker without evidence (occluded, out of view) keeps a stale estimate: drop it
             strong = np.percentile(r.evidence, 90, axis=0) if len(r.t_us) else np.zeros(len(periods))
             xy = np.where((r.evidence >= np.maximum(params.min_evidence * strong, th))[..., None], r.xy, np.nan)
-            xy = _drop_merged(xy, r.evidence / np.maximum(strong, 1e-12), params.min_separation_px)
+            xy = _drop_merged(xy, params.min_separation_px)
             smoothed[layout] = (r.t_us, xy if params.smooth_leds is None else
                                 smooth_tracks(xy, params.smooth_leds, seed=track_seed + 10 + k))
         out = {k: [] for k in ("frames/merged", "frames/t0_us", "frames/t1_us", "frames/lighting")}

@@ -276,9 +276,8 @@ def test_annotation_error_on_generated_episodes(tmp_path):
         assert c["available"] > 0 and c["median_px"] < 2.0, (key, c)
 
 
-def test_drop_merged_keeps_the_stronger_marker():
+def test_drop_merged_markers():
     xy = np.array([[[10.0, 10.0], [11.0, 10.5], [50.0, 50.0]], [[10.0, 10.0], [30.0, 10.0], [50.0, 50.0]]])
-    score = np.array([[0.2, 0.9, 1.0], [0.2, 0.9, 1.0]])
-    out = ds._drop_merged(xy, score, 3.0)
-    assert np.isnan(out[0, 0]).all() and np.isfinite(out[0, 1:]).all()  # 1 px apart: the weaker one goes
+    out = ds._drop_merged(xy, 3.0)
+    assert np.isnan(out[0, :2]).all() and np.isfinite(out[0, 2]).all()  # 1.1 px apart: neither can be trusted
     np.testing.assert_array_equal(out[1], xy[1])  # well apart: untouched
