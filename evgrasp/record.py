@@ -29,17 +29,17 @@ __all__ = ["SamplingParams", "episode_seed", "switch_times", "scene_cuts", "stre
 class SamplingParams:
     """Scene sampling for the emulator.
 
-    max_dt_us: longest interval between renders (1 kHz: the image moves < 1 px per render).
+    max_dt_us: longest interval between renders (500 Hz; the default image motion is <= 0.2 px/ms).
     min_dt_us: shortest interval adaptive refinement may reach.
     max_log_change: refinement bound, as a fraction of min(c_pos, c_neg) (ESIM's adaptive sampling).
     refine_quantile: the share of scene pixels that must respect that bound (see ``needs_refinement``).
     flush_ms: events are written to the file every this many milliseconds of simulated time.
     """
 
-    max_dt_us: int = 1000
+    max_dt_us: int = 2000
     min_dt_us: int = 250
     max_log_change: float = 1.0
-    refine_quantile: float = 0.999
+    refine_quantile: float = 0.995
     flush_ms: int = 200
 
     def __post_init__(self):
