@@ -154,7 +154,7 @@ def test_lowpass_step_delay_is_analytic(i_before, i_after):
 
 def test_lowpass_ramp_matches_brute_force_integration():
     """Piecewise-linear input through the intensity-dependent low-pass: crossing times equal a
-    fine RK4 integration of y' = k (u - y) with k from each interval's mean I + eps."""
+    fine RK4 integration of y' = k (u - y) with k from the dimmer end of each interval."""
     c, fc = 0.2, 500.0
     p = DVSParams.ideal(c).replace(cutoff_hz=fc)
     knots_t = np.array([0, 400, 900, 1500, 2600, 4000])
@@ -166,7 +166,7 @@ def test_lowpass_ramp_matches_brute_force_integration():
     y, ref, out = knots_u[0], knots_u[0], []
     for a in range(len(knots_t) - 1):
         t0, t1, u0, u1 = knots_t[a], knots_t[a + 1], knots_u[a], knots_u[a + 1]
-        jm = 0.5 * (math.exp(u0) + math.exp(u1))
+        jm = min(math.exp(u0), math.exp(u1))  # the dimmer end sets the cutoff
         k = 2 * math.pi * fc * 1e-6 * min(1.0, jm / p.i_ref)
         du = lambda tt, yy: k * (u0 + (u1 - u0) * (tt - t0) / (t1 - t0) - yy)
         t = float(t0)
@@ -178,7 +178,7 @@ def test_lowpass_ramp_matches_brute_force_integration():
             while yn <= ref - c:
                 out.append((t + h * (ref - c - y) / (yn - y), 0)); ref -= c
             y, t = yn, t + h
-    assert len(ev) == len(out) > 10
+    assert len(ev) == len(out) > 5
     assert np.all(np.abs(ev["t"] - np.array([o[0] for o in out])) <= 1)
     assert np.array_equal(ev["p"], np.array([o[1] for o in out], np.uint8))
 
@@ -393,8 +393,8 @@ def test_led_period_sweep_matches_paper_trend():
 
 def _brute_force(samples, em, h=0.25):
     """Independent reference for the deterministic model (low-pass, mismatch, refractory with reset at
-    release, leak): every pixel stepped on a fine grid of h us with the exact solution of each
-    interval; a crossing is timed by linear interpolation within the grid step.  Uses the emulator's
+    release, leak): every pixel stepped on a fine grid (h us, at least 64 steps per interval) with the
+    exact solution of each interval; a crossing is timed by linear interpolation within the grid step.  Uses the emulator's
     fixed pattern (thresholds, leak drift, leak phase).  Returns sorted (t, pixel, p) tuples."""
     p = em.params
     c_on, c_off, drift, phase = em._c_on, em._c_off, em._drift.astype(float), em._leak_phase
@@ -411,14 +411,15 @@ def _brute_force(samples, em, h=0.25):
         if dt == 0:
             continue
         s = (U[n + 1] - U[n]) / dt
-        k = k_max * np.minimum(1.0, 0.5 * (J[n] + J[n + 1]) / p.i_ref)
+        k = k_max * np.minimum(1.0, np.minimum(J[n], J[n + 1]) / p.i_ref)
         B = y - U[n] + s / k
         w_at = lambda tau: U[n] + s * tau - s / k + B * np.exp(-k * tau) + drift * (t0 + tau)
-        taus = np.arange(1, int(round(dt / h)) + 1) * h
+        m = max(int(math.ceil(dt / h)), 64)  # at least 64 steps per interval (short edges)
+        taus = np.arange(1, m + 1) * (dt / m)
         w_prev = w_at(0.0)
         for tau in taus:
             w = w_at(tau)
-            rel = (t_rel > t0 + tau - h) & (t_rel <= t0 + tau)  # reset released in this grid step
+            rel = (t_rel > t0 + tau - dt / m) & (t_rel <= t0 + tau)  # reset released in this grid step
             if rel.any():
                 R[rel] = w_at(np.where(rel, t_rel - t0, 0.0))[rel]
             free = t_rel <= t0 + tau
@@ -426,8 +427,8 @@ def _brute_force(samples, em, h=0.25):
                 thr = R + c_on if up else R - c_off
                 hit = free & ((w >= thr) if up else (w <= thr))
                 for i in np.flatnonzero(hit):
-                    lo = max(tau - h, t_rel[i] - t0)
-                    w_lo = w_prev[i] if lo == tau - h else R[i]
+                    lo = max(tau - dt / m, t_rel[i] - t0)
+                    w_lo = w_prev[i] if lo == tau - dt / m else R[i]
                     te = lo + (tau - lo) * (thr[i] - w_lo) / (w[i] - w_lo)
                     out.append((t0 + te, i, 1 if up else 0))
                     t_rel[i] = t0 + te + p.refractory_us
@@ -437,11 +438,8 @@ def _brute_force(samples, em, h=0.25):
     return sorted(out, key=lambda e: (e[1], e[0]))
 
 
-def test_default_model_matches_brute_force_reference():
-    """Every non-ideality on but shot noise (random): the two-pass kernel gives the same events as a
-    fine-grid simulation, none missed by the flagging pass."""
+def _smooth_scene(H=4, W=5):
     rng = np.random.default_rng(11)
-    H, W = 4, 5
     base, amp = rng.uniform(0.05, 1.0, (H, W)), rng.uniform(0.3, 1.5, (H, W))
     freq, ph = rng.uniform(0.2, 1.2, (H, W)), rng.uniform(0, 6.3, (H, W))
     samples = []
@@ -451,12 +449,34 @@ def test_default_model_matches_brute_force_reference():
         if t == 3000:  # a step too
             samples.append((t, f * 3.0))
             base = base * 3.0
+    return samples
+
+
+def _dim_led_scene(H=4, W=5):
+    """LEDs blinking at 3000 us with 1 us edges (two samples 1 us apart, as the recorder feeds them),
+    lit / unlit levels from bright to the rig's dark room (0.12 / 0.0004)."""
+    scale = np.geomspace(1.0, 0.04, H * W).reshape(H, W)
+    samples = []
+    for t in range(0, 9001, 500):
+        on = (t // 1500) % 2 == 0
+        if t % 1500 == 0 and t > 0:
+            samples.append((t - 1, scale * (0.01 if on else 3.0)))
+        samples.append((t, scale * (3.0 if on else 0.01)))
+    return samples
+
+
+@pytest.mark.parametrize("scene", [_smooth_scene, _dim_led_scene])
+def test_default_model_matches_brute_force_reference(scene):
+    """Every non-ideality on but shot noise (random): the two-pass kernel gives the same events as a
+    fine-grid simulation, none missed by the flagging pass, none shifted by float32 state."""
+    samples = scene()
+    H, W = samples[0][1].shape
     params = DVSParams.davis240().replace(shot_rate_hz=0.0, leak_rate_hz=200.0)
     em = DVSEmulator(W, H, params, seed=3)
     ev = np.concatenate([em.feed(t, f) for t, f in samples])
     ref = _brute_force(samples, em)
     got = sorted(zip(ev["t"].tolist(), (ev["y"].astype(int) * W + ev["x"]).tolist(), ev["p"].tolist()),
                  key=lambda e: (e[1], e[0]))
-    assert len(got) == len(ref) > 100
+    assert len(got) == len(ref) > 60
     assert [g[1:] for g in got] == [r[1:] for r in ref]
     assert max(abs(g[0] - r[0]) for g, r in zip(got, ref)) <= 1.0

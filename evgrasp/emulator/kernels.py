@@ -4,7 +4,8 @@ Per pixel, over an interval [t0, t1] (microseconds since the first sample):
 
 * input  u(t) = log(I + eps), linear between the samples (slope s);
 * photoreceptor y' = k (u - y), k = 2 pi f_c(I) (per us), constant within the interval
-  (f_c from the mean of I + eps at the two ends); solved exactly for the linear input:
+  (f_c from the dimmer of the two ends, so that a steep brightening ramp is not sped up before
+  the light arrives); solved exactly for the linear input:
   y(t) = u(t) - s/k + B exp(-k (t - t0)),  B = y0 - u0 + s/k;
 * leak: the reference drifts down at d per us, written as w(t) = y(t) + d t against a fixed
   reference R (ON when w >= R + c_on, OFF when w <= R - c_off);
@@ -161,19 +162,30 @@ def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, in
     t0f = np.float32(t0)
     t1f = np.float32(t1)
     km = np.float32(k_max)
-    ir = np.float32(0.5 * inv_iref)
+    ir = np.float32(inv_iref)
     mg = np.float32(MARGIN)
+    half = np.float32(0.5)
+    one = np.float32(1.0)
+    c3, c4, c5 = np.float32(1.0 / 3.0), np.float32(0.25), np.float32(0.2)
+    c6, c7, c8 = np.float32(1.0 / 6.0), np.float32(1.0 / 7.0), np.float32(0.125)
     for i in range(u1.shape[0]):
         ua = u0[i]
         ub = u1[i]
         ya = y0[i]
         s = (ub - ua) * inv_dt
-        k = km * min(np.float32(1.0), (j0[i] + j1[i]) * ir)
-        a = _exp_neg32(k * dt)
-        sk = s / k
-        B = ya - ua + sk
-        yb = ub - sk + B * a
+        k = km * min(one, min(j0[i], j1[i]) * ir)  # the dimmer end sets the cutoff
+        x = k * dt
+        a = _exp_neg32(x)
+        # y1 = a y0 + (1 - a) u0 + (u1 - u0) phi(x), phi(x) = 1 - (1 - a) / x: the exact solution
+        # without the cancellation of u1 - s/k + B a when s/k is large (short or dim intervals);
+        # series below x = 0.5 (truncation < 1e-7)
+        phi_s = x * half * (one - x * c3 * (one - x * c4 * (one - x * c5 * (one - x * c6 * (one - x * c7 * (one - x * c8))))))
+        small = x < half
+        em1 = x * (one - phi_s) if small else one - a  # 1 - a
+        phi = phi_s if small else one - em1 / x
+        yb = ya + em1 * (ua - ya) + (ub - ua) * phi
         y1[i] = yb
+        Bk = k * (ya - ua) + s  # k B: its sign says whether w is convex
         d = drift[i]
         w0 = ya + d * t0f
         w1 = yb + d * t1f
@@ -186,7 +198,7 @@ def pass_a_filter(u1, j1, u0, j0, y0, drift, hi, lo, y1, flag, t0, t1, k_max, in
         # (they meet at w0 + g0 (w1 - w0 - g1 dt) / (g0 - g1); g0 - g1 < 0 when convex, > 0 when
         # concave, so "beyond the threshold" needs no division)
         ext = np.uint8(g0 > 0) ^ np.uint8(g1 > 0)
-        thr = l if B > 0 else h
+        thr = l if Bk > 0 else h
         beyond = np.uint8(g0 * (w1 - w0 - g1 * dt) >= (thr - w0) * (g0 - g1))
         flag[i] = (np.uint8(w0 >= h) | np.uint8(w1 >= h) | np.uint8(w0 <= l) | np.uint8(w1 <= l)
                    | (ext & beyond))
@@ -255,7 +267,7 @@ def pass_b(flag, flag64, u1_arr, j1_arr, u_st, j_st, y_st, y1_arr, t0, t1,
             if dt > 0.0:
                 s = (u1 - u0) / dt
                 if filt:
-                    jm = 0.5 * (np.float64(j_st[i]) + j1)
+                    jm = min(np.float64(j_st[i]), j1)  # the dimmer end sets the cutoff
                     k = k_max * min(1.0, jm / i_ref)
                     B = y0 - u0 + s / k
                 else:
