@@ -106,7 +106,7 @@ def _exp_neg(x):
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def add_eps_checked(frame, bits, neg_zero, eps, out):
     """out = frame + eps, and the largest bit pattern of frame viewed as unsigned ints (bits), -0.0
     counted as 0: it is >= the pattern of +inf exactly when some value is negative, infinite or
@@ -120,7 +120,7 @@ def add_eps_checked(frame, bits, neg_zero, eps, out):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def copy_checked_log(src, dst, lo_bound):
     """dst = src; returns how many values are not in [lo_bound, inf) (NaN included).  One pass."""
     bad = 0
@@ -467,7 +467,7 @@ def shot_candidates(r, j0, j1, t0, dt, rate_hz, r_max_hz, i_ref, flag):
     return pix[:n][order], ts[:n][order], pol[:n][order]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def advance(u1, j1, u0, j0, y0, y1, ref, c_on, c_off, drift, t_rel, hi, lo, flag_pad, flag64,
             t0, t1, t0_us, width, k_max, i_ref, refr, shot_r, shot_rate_hz, r_max_hz, cap):
     """One interval for every pixel (t1 > t0, or t1 == t0 without the low-pass): pass A, shot noise,
