@@ -1,0 +1,28 @@
+"""Every benchmark in one run (``make bench``): each prints its own figures.
+
+    python -m evgrasp.bench
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+BENCHES = [
+    ("scene rendering and physics", ["-m", "sim.envs.bench"]),
+    ("DVS emulator", ["-m", "evgrasp.bench.emulator"]),
+    ("recording, end to end", ["-m", "evgrasp.bench.record"]),
+    ("transition intervals and filters", ["-m", "evgrasp.tracking.bench"]),
+    ("encodings", ["-m", "evgrasp.bench.encode"]),
+]
+
+
+def main() -> int:
+    failed = 0
+    for title, args in BENCHES:
+        print(f"\n== {title}: python {' '.join(args)}", flush=True)
+        failed += subprocess.call([sys.executable, *args]) != 0
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
