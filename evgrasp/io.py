@@ -177,6 +177,12 @@ class EpisodeFile:
         return json.loads(self.f.attrs["config"]) if "config" in self.f.attrs else {}
 
     @property
+    def motion_period_us(self) -> float | None:
+        """The arm's motion period (Section II-B), from the rig configuration; None if not recorded."""
+        rig = self.config.get("rig", {})
+        return float(rig["motion_period_s"]) * 1e6 if "motion_period_s" in rig else None
+
+    @property
     def K(self) -> np.ndarray:
         return self.f["calib/K"][()]
 
