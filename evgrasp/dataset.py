@@ -90,7 +90,7 @@ class DatasetParams:
     min_evidence: float = 0.3
     min_separation_px: float = 3.0
     track_sigma_px: float = 0.3
-    max_std_px: float = 1.5
+    max_std_px: float = 2.0
     smooth_leds: SmoothParams | None = SmoothParams()
     multi: MultiGraspParams = MultiGraspParams(smooth_leds=None)
     k_folds: int = 5

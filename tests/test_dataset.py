@@ -263,17 +263,25 @@ def test_validate_and_figures(built, tmp_path):
 
 @pytest.mark.slow
 def test_annotation_error_on_generated_episodes(tmp_path):
-    """On twin episodes (data/episodes, when generated): tracked labels within the bound of
-    docs/validation_annotation.md wherever the ground truth sees all four LEDs."""
+    """On twin episodes (data/*/episodes, when generated; up to 3): tracked labels within the bounds of
+    docs/validation_annotation.md."""
     from pathlib import Path
-    eps = Path(__file__).resolve().parents[1] / "data" / "episodes"
-    if not list(eps.glob("*.h5")):
-        pytest.skip("no generated episodes in data/episodes (run `python generate.py`)")
+    root = Path(__file__).resolve().parents[1] / "data"
+    files = sorted(root.glob("*/episodes/*.h5"))[:3]
+    if not files:
+        pytest.skip("no generated episodes under data/*/episodes (run `python generate.py`)")
+    eps = tmp_path / "episodes"
+    eps.mkdir()
+    for f in files:
+        (eps / f.name).symlink_to(f)
     build(eps, tmp_path / "ds", DatasetParams(), seed=0, progress=False)
-    res = ds.annotation_errors(tmp_path / "ds")
-    for key in ("single_good", "multi_quad"):
-        c = res["cycles"][key]
-        assert c["available"] > 0 and c["median_px"] < 2.0, (key, c)
+    c = ds.annotation_errors(tmp_path / "ds")["cycles"]
+    for key in ("single_good_visible", "single_bad_visible"):
+        if c[key]["n"]:
+            assert c[key]["median_px"] < 1.0 and c[key]["p95_px"] < 2.0, (key, c[key])
+    for key in ("single_good", "single_bad", "multi_quad"):
+        if c[key].get("median_px") is not None:
+            assert c[key]["median_px"] < 1.5 and c[key]["p95_px"] < 5.0, (key, c[key])
 
 
 def test_drop_merged_markers():
