@@ -175,8 +175,11 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source="gt", all
         rng = np.random.default_rng(seed)
         objs = np.unique(info.object_id[idx])
         pick = []
-        for o in rng.permutation(objs)[:n_figure]:
-            cand = np.flatnonzero((info.object_id[idx] == o) & np.array([len(g) > 0 for g in gts]))
+        has_gt = np.array([len(g) > 0 for g in gts])
+        for r_i, o in enumerate(rng.permutation(objs)[:n_figure]):
+            cand = np.flatnonzero((info.object_id[idx] == o) & has_gt)
+            lit = cand[info.lighting[idx[cand]] == (1 - r_i % 2)]  # alternate bright and dark rows
+            cand = lit if len(lit) else cand
             if len(cand):
                 pick.append(int(cand[len(cand) // 2]))
         if pick:
