@@ -2,11 +2,14 @@
 
 For each 20 ms window of the object-only steps of every episode: the merged
 [Frequency, SAE, LIF] frame (:mod:`evgrasp.encode`), the good and bad single
-grasps from the tracked LEDs (:mod:`evgrasp.tracking`, mapped onto the
-object-only steps cycle by cycle through the motion-period synchronisation,
-eq. 1) reshaped into rectangles (:func:`evgrasp.annotate.parallelogram_to_rectangle`),
-the multi-grasps propagated by homography (eq. 16), and the same from the
-ground truth.  Layout of ``DIR/dataset.h5`` and ``DIR/splits.json``: ``docs/format.md``
+grasps from the tracked LEDs (:mod:`evgrasp.tracking`; evidence-gated and
+smoothed, mapped onto the object-only steps cycle by cycle through the
+motion-period synchronisation, eq. 1; occluded LEDs recovered through the
+eight-LED homography, eq. 16) reshaped into rectangles
+(:func:`evgrasp.annotate.parallelogram_to_rectangle`), the multi-grasps
+propagated by homography, and the same from the ground truth.  Labels whose
+predicted error exceeds ``DatasetParams.max_std_px`` are NaN.  Measured errors:
+``docs/validation_annotation.md`` (``python -m evgrasp.dataset validate DIR``).  Layout of ``DIR/dataset.h5`` and ``DIR/splits.json``: ``docs/format.md``
 ("Assembled dataset") and :data:`FORMAT_VERSION`.
 
 The annotation of a frame [t0, t1) is the annotation of the 1 ms cycle nearest
