@@ -699,7 +699,9 @@ def write_figures(directory, out_dir="docs/figures", n_objects: int = 4) -> list
             o = fo[fe == e]
             if o.size and int(o[0]) not in ep_obj.values():
                 ep_obj[e] = int(o[0])
-        chosen = list(ep_obj)[:n_objects]
+        cands = list(ep_obj)
+        chosen = [cands[i] for i in np.unique(np.linspace(0, len(cands) - 1, min(n_objects, len(cands))).round()
+                                              .astype(int))] if cands else []  # spread over the objects
         picks = {e: _pick_frames(f, e) for e in chosen}
         for kind in ("good", "bad", "multi"):
             rows = [(e, src) for e in chosen for src in SOURCES]
@@ -727,7 +729,7 @@ def write_figures(directory, out_dir="docs/figures", n_objects: int = 4) -> list
                         ax.set_title(f"t = {f['frames/t0_us'][j] / 1e6:.3f} s", fontsize=7)
             fig.suptitle(f"{kind} grasp annotations on Frequency frames: tracked (upper) and ground truth "
                          f"(lower) rows; grasping edges red, auxiliary green", fontsize=8)
-            fig.tight_layout()
+            fig.tight_layout(rect=(0, 0, 1, 1 - 0.25 / fig.get_figheight()))
             p = out / f"annotations_{kind}.png"
             fig.savefig(p, dpi=110)
             plt.close(fig)
