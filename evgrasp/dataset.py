@@ -120,23 +120,12 @@ class DatasetParams:
 
 # ----------------------------------------------------------------------------- synchronisation
 
-def _find_key(d, key):
-    if isinstance(d, dict):
-        if key in d:
-            return d[key]
-        for v in d.values():
-            r = _find_key(v, key)
-            if r is not None:
-                return r
-    return None
-
-
 def motion_period_us(ep: EpisodeFile) -> int:
     """The arm's motion period T (µs) from the episode's configuration."""
-    T = _find_key(ep.config, "motion_period_s")
+    T = ep.motion_period_us
     if T is None:
         raise ValueError(f"{ep.path} has no motion_period_s in its config; it is needed for the synchronisation (eq. 1)")
-    return int(round(float(T) * 1e6))
+    return int(round(T))
 
 
 def sync_times(t_us, n, windows_us, led_index: int, obj_index: int, period_us: float) -> np.ndarray:
