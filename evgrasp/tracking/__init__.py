@@ -2,8 +2,10 @@
 from evgrasp.tracking.evidence import evidence_matrix, triangle_pdf
 from evgrasp.tracking.filters import TrackerParams, TrackResult, run_tracker, track
 from evgrasp.tracking.intervals import INTERVAL_DTYPE, transition_intervals
+from evgrasp.tracking.sync import SyncParams, aligned_windows, map_trajectory, misalignment, pick_boundaries
 
 __all__ = [
     "INTERVAL_DTYPE", "transition_intervals", "triangle_pdf", "evidence_matrix",
     "TrackerParams", "TrackResult", "track", "run_tracker",
+    "SyncParams", "pick_boundaries", "aligned_windows", "map_trajectory", "misalignment",
 ]
