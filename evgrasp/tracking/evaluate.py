@@ -317,25 +317,14 @@ def plot_overlays(path, events, results, t_us, gt_t_us, gt_px, gt_visible, width
 
 # ------------------------------------------------------------------------------------------- episodes
 
-def _find_key(d, key):
-    if isinstance(d, dict):
-        if key in d:
-            return d[key]
-        for v in d.values():
-            r = _find_key(v, key)
-            if r is not None:
-                return r
-    return None
-
-
 def sync_figures(ep, led_step, sigma_ms, rng, period_error_us=0.0):
     """Eq. (1) with by-eye boundaries: map the LED step onto each object-only step and measure the cost."""
     from evgrasp.tracking import sync
 
-    T = _find_key(ep.config, "motion_period_s")
+    T = ep.motion_period_us
     if T is None:
         return None
-    T_us = float(T) * 1e6 + period_error_us
+    T_us = T + period_error_us
     steps = ep.steps
     picked = sync.pick_boundaries(steps, sigma_ms, rng)
     n, win = sync.aligned_windows(picked[:, 1], T_us, int(picked[:, 1].max()))
