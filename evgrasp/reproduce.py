@@ -176,7 +176,18 @@ def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
         "",
         _md(out / "detect_eval_tracked" / "tables.md"),
         "",
-    ] + _figs(out / "detect_eval", report, "fig15*.png", 1) + _figs(out / "detect", report, "*/loss.png", 2)
+    ] + _figs(out / "detect_eval", report, "fig15*.png", 1) + _figs(out / "detect", report, "*/loss.png", 2) + [
+        "",
+        "## Stage notes",
+        "",
+        "Each stage's own validation (tests, design checks, studies on its own data): "
+        "[tracking](validation_tracking.md), [annotation](validation_annotation.md), "
+        "[detection](validation_detection.md), [emulator](emulator.md), [scene](scene.md).",
+        "",
+    ]
+    notes = ROOT / "docs" / "validation_notes.md"
+    if notes.exists():
+        L += ["", notes.read_text().strip(), ""]
     report.parent.mkdir(parents=True, exist_ok=True)
     tmp = report.with_name(report.name + ".tmp")
     tmp.write_text("\n".join(L) + "\n")
