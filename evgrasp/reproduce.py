@@ -122,6 +122,15 @@ def _figs(out: Path, report: Path, pattern: str, limit: int = 4) -> list[str]:
     return lines
 
 
+def _annotation_table(ann: dict) -> list[str]:
+    rows = ["| label (per 1 ms cycle) | labelled cycles | median error px | p95 px | within 2 px |", "|---|---|---|---|---|"]
+    for name, r in ann.get("cycles", {}).items():
+        if isinstance(r, dict) and "median_px" in r:
+            rows.append(f"| {name} | {100 * r.get('available', float('nan')):.0f} % | {r['median_px']:.2f} | "
+                        f"{r['p95_px']:.2f} | {100 * r.get('within_2px', float('nan')):.0f} % |")
+    return rows if len(rows) > 2 else ["(not produced)"]
+
+
 def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
     freq = json.loads((out / "frequency.json").read_text()) if (out / "frequency.json").exists() else {}
     ann = json.loads((out / "annotation.json").read_text()) if (out / "annotation.json").exists() else {}
@@ -158,9 +167,7 @@ def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
         "Error of the tracked single-grasp rectangles and of the homography-propagated multi-grasp rectangles "
         "against ground truth, and the synchronisation error (`python -m evgrasp.dataset validate`).",
         "",
-        "```json",
-        json.dumps(ann, indent=1)[:4000],
-        "```",
+    ] + _annotation_table(ann) + [
         "",
     ] + _figs(out / "figures", report, "annotations_*.png", 2) + _figs(out / "figures", report, "encodings*.png", 1) + [
         "",
