@@ -107,7 +107,10 @@ PAPER_TRACKING = "SMP: 6 failed of 40, 0 never-tracked; general particle filter:
 
 
 def _md(path: Path, fallback: str = "(not produced)") -> str:
-    return path.read_text().strip() if path.exists() else fallback
+    """A stage's Markdown, its own title dropped (the report gives each section its heading)."""
+    if not path.exists():
+        return fallback
+    return "\n".join(line for line in path.read_text().strip().splitlines() if not line.startswith("# "))
 
 
 def _figs(out: Path, report: Path, pattern: str, limit: int = 4) -> list[str]:
