@@ -78,9 +78,7 @@ def switch_times(rig, t0_us: int, t1_us: int) -> np.ndarray:
     t = t[(t > t0_us) & (t <= t1_us)]
     # Keep only instants where the state really changes (rounding to whole microseconds may shift an edge by < 1 us).
     if len(t):
-        before = np.array([rig.led_state(x - 1) for x in t])
-        after = np.array([rig.led_state(x) for x in t])
-        t = t[np.any(before != after, axis=1)]
+        t = t[np.any(rig.led_state(t - 1) != rig.led_state(t), axis=-1)]
     return t
 
 
