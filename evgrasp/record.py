@@ -34,6 +34,8 @@ class SamplingParams:
     max_log_change: refinement bound, as a fraction of min(c_pos, c_neg) (ESIM's adaptive sampling).
     refine_quantile: the share of scene pixels that must respect that bound (see ``needs_refinement``).
     flush_ms: events are written to the file every this many milliseconds of simulated time.
+    sparse_leds: at LED switching instants only the LED pixels get samples of their own
+        (``DVSEmulator.feed_log_sparse``); off, every pixel gets a composited frame there.
     """
 
     max_dt_us: int = 2000
@@ -41,6 +43,7 @@ class SamplingParams:
     max_log_change: float = 1.0
     refine_quantile: float = 0.995
     flush_ms: int = 200
+    sparse_leds: bool = True
 
     def __post_init__(self):
         if not 0 < self.min_dt_us <= self.max_dt_us:
@@ -113,30 +116,37 @@ class _Recorder:
         self.feeds = 0
 
     def sample(self, t_us):
-        """Render at t: (log base (H,W), led_id (H,W), log of the lit value of each LED (4,))."""
+        """Render at t: (log base (H,W), led_id (H,W), log of the lit value of each LED (4,),
+        flat indices of the LED pixels, their LED ids)."""
         t = time.perf_counter()
         lay = self.rig.layers(int(t_us))
         self.timing["render_s"] += time.perf_counter() - t
         self.renders += 1
-        return np.log(lay.base + np.float32(self.eps)), lay.led_id, np.log(np.asarray(lay.led_on) + self.eps)
+        led_px = np.flatnonzero(lay.led_id >= 0)
+        return (np.log(lay.base + np.float32(self.eps)), lay.led_id, np.log(np.asarray(lay.led_on) + self.eps),
+                led_px, lay.led_id.reshape(-1)[led_px])
 
     def frame(self, log_base, sample, state):
         """LED pixels of ``sample`` lit per ``state`` over ``log_base`` (the base holds dark LEDs)."""
-        _, led_id, log_on = sample
-        if not np.any(state):
+        _, _, log_on, led_px, lid = sample
+        lit = np.asarray(state, bool)[lid]
+        if not lit.any():
             return log_base
         out = log_base.copy()
-        for k in np.flatnonzero(state):
-            out[led_id == k] = log_on[k]
+        out.reshape(-1)[led_px[lit]] = log_on[lid[lit]]
         return out
 
-    def feed(self, t_us: int, log_frame: np.ndarray, out: list):
+    def feed(self, t_us: int, log_frame: np.ndarray, out: list, sparse=None):
+        """Feed one frame; ``sparse`` = (idx, t_sub, log_sub): extra samples of the pixels idx before it."""
         if self.t_last is not None and t_us <= self.t_last:
             return
         t = time.perf_counter()
-        ev = self.emu.feed_log(int(t_us), log_frame)
+        if sparse is None:
+            ev = self.emu.feed_log(int(t_us), log_frame)
+        else:
+            ev = self.emu.feed_log_sparse(int(t_us), log_frame, *sparse)
         self.timing["emulate_s"] += time.perf_counter() - t
-        self.feeds += 1
+        self.feeds += 1 + (0 if sparse is None else len(sparse[1]))
         self.t_last = t_us
         if len(ev):
             out.append(ev)
@@ -162,18 +172,32 @@ class _Recorder:
             self.interval(tm, M, tb, B, out)
             return
         t = time.perf_counter()
-        frames = []
+        t_sub, near = [], []
         for ts in switch_times(self.rig, ta, tb - 1):
-            near = A if (ts - ta) * 2 < (tb - ta) else B
-            for tf in (ts - 1, ts):  # the old state up to the instant, the new one from it: an exact edge
-                if tf <= ta:
-                    continue
+            # the old state up to the instant, the new one from it: an exact edge
+            t_sub += [tf for tf in (ts - 1, ts) if tf > max(ta, t_sub[-1] if t_sub else ta)]
+            near += [A if (ts - ta) * 2 < (tb - ta) else B] * (len(t_sub) - len(near))
+        final = self.frame(B[0], B, self.rig.led_state(tb))
+        frames, sparse = [], None
+        # Only LED pixels leave the straight line from A to B between the renders.
+        idx = np.union1d(A[3], B[3]) if t_sub and self.sampling.sparse_leds else None
+        if idx is not None and len(idx):
+            a = ((np.asarray(t_sub) - ta) / (tb - ta)).astype(np.float32)[:, None]
+            sub = (1 - a) * A[0].reshape(-1)[idx] + a * B[0].reshape(-1)[idx]
+            for k, (tf, smp) in enumerate(zip(t_sub, near)):
+                lid = smp[1].reshape(-1)[idx]
+                lit = np.flatnonzero(lid >= 0)
+                lit = lit[self.rig.led_state(tf)[lid[lit]]]
+                sub[k, lit] = smp[2][lid[lit]]
+            sparse = (idx, t_sub, sub)
+        elif idx is None:
+            for tf, smp in zip(t_sub, near):
                 a = np.float32((tf - ta) / (tb - ta))
-                frames.append((tf, self.frame((1 - a) * A[0] + a * B[0], near, self.rig.led_state(tf))))
-        frames.append((tb, self.frame(B[0], B, self.rig.led_state(tb))))
+                frames.append((tf, self.frame((1 - a) * A[0] + a * B[0], smp, self.rig.led_state(tf))))
         self.timing["compose_s"] += time.perf_counter() - t
         for tf, fr in frames:
             self.feed(tf, fr, out)
+        self.feed(tb, final, out, sparse)
 
 
 def stream_events(rig, *, seed: int, dvs: DVSParams | None = None, sampling: SamplingParams | None = None,

@@ -480,3 +480,86 @@ def test_default_model_matches_brute_force_reference(scene):
     assert len(got) == len(ref) > 60
     assert [g[1:] for g in got] == [r[1:] for r in ref]
     assert max(abs(g[0] - r[0]) for g, r in zip(got, ref)) <= 1.0
+
+
+# ---------------------------------------------------------------- sparse feeds (LED switching instants)
+
+def _sparse_case(seed=0, w=40, h=30, change=0.8):
+    """Two samples 2 ms apart; 60 pixels get four extra samples (two blink edges) in between."""
+    rng = np.random.default_rng(seed)
+    f0 = rng.uniform(-1.5, 0.0, (h, w)).astype(np.float32)
+    f1 = (f0 + rng.uniform(-change, change, (h, w))).astype(np.float32)
+    idx = np.sort(rng.choice(w * h, 60, replace=False))
+    t_sub = np.array([500, 501, 1300, 1301])
+    a = (t_sub / 2000.0)[:, None]
+    lit = np.array([False, True, True, False])[:, None]
+    line = (1 - a) * f0.ravel()[idx] + a * f1.ravel()[idx]
+    log_sub = np.where(lit, 0.5, line).astype(np.float32)
+    return f0, f1, idx, t_sub, log_sub
+
+
+def _dense(em, f0, f1, idx, t_sub, log_sub):
+    out = []
+    for t, row in zip(t_sub, log_sub):
+        a = np.float32(t / 2000.0)
+        fr = ((1 - a) * f0 + a * f1).astype(np.float32).ravel()
+        fr[idx] = row
+        out.append(em.feed_log(int(t), fr.reshape(f0.shape)))
+    out.append(em.feed_log(2000, f1))
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize("params", [DVSParams.ideal(), DVSParams.davis240().replace(shot_rate_hz=0.0)])
+def test_sparse_feed_equals_dense_feed(params):
+    """The pixels with extra samples fire exactly as with dense feeds; the others as on a straight line.
+
+    With the low-pass the cutoff of a piece follows its own ends, so the changes are kept to what the
+    recorder's sampling allows between renders (about a threshold) and the times agree to a few us."""
+    f0, f1, idx, t_sub, log_sub = _sparse_case(change=0.8 if params.cutoff_hz == 0 else 0.25)
+    ems = [DVSEmulator(40, 30, params, seed=2) for _ in range(2)]
+    for em in ems:
+        em.feed_log(0, f0)
+    sparse = ems[0].feed_log_sparse(2000, f1, idx, t_sub, log_sub)
+    dense = _dense(ems[1], f0, f1, idx, t_sub, log_sub)
+    assert np.all(np.diff(sparse["t"]) >= 0)
+    flat = lambda ev: ev["y"].astype(np.int64) * 40 + ev["x"]
+    on_idx = np.isin(flat(dense), idx)
+    assert on_idx.sum() >= 4 * 60 // 2  # the blinks fire
+    key = lambda ev: ev[np.lexsort((ev["t"], flat(ev)))]
+    # LED pixels: the same sample sequence either way -> identical events
+    assert key(sparse[np.isin(flat(sparse), idx)]).tobytes() == key(dense[on_idx]).tobytes()
+    # other pixels: one straight segment vs the same line cut in pieces -> the same events to 1 us
+    a, b = key(sparse[~np.isin(flat(sparse), idx)]), key(dense[~on_idx])
+    if params.cutoff_hz == 0:
+        assert len(a) == len(b) and len(a) > 50
+        assert np.array_equal(flat(a), flat(b)) and np.array_equal(a["p"], b["p"])
+        assert np.abs(a["t"].astype(np.int64) - b["t"]).max() <= 1
+    else:  # the same pixels fire, to within a percent of the events
+        na, nb = (np.bincount(flat(e), minlength=1200) for e in (a, b))
+        assert len(b) > 50 and abs(len(a) - len(b)) <= 0.02 * len(b) and np.mean(na == nb) > 0.99
+    # the state afterwards agrees too: the next interval gives the same events
+    f2 = (f1 + 0.3).astype(np.float32)
+    c, d = ems[0].feed_log(3000, f2), ems[1].feed_log(3000, f2)
+    assert abs(len(c) - len(d)) <= 0.02 * len(d) and len(d) > 50
+
+
+def test_sparse_feed_deterministic_with_noise():
+    f0, f1, idx, t_sub, log_sub = _sparse_case(1)
+    runs = []
+    for _ in range(2):
+        em = DVSEmulator(40, 30, DVSParams.davis240().replace(shot_rate_hz=50.0), seed=9)
+        em.feed_log(0, f0)
+        runs.append(em.feed_log_sparse(2000, f1, idx, t_sub, log_sub))
+    assert len(runs[0]) > 0 and runs[0].tobytes() == runs[1].tobytes()
+
+
+def test_sparse_feed_bad_input_raises():
+    f0, f1, idx, t_sub, log_sub = _sparse_case()
+    em = DVSEmulator(40, 30)
+    em.feed_log(0, f0)
+    with pytest.raises(ValueError, match="t_sub"):
+        em.feed_log_sparse(2000, f1, idx, t_sub[::-1], log_sub)
+    with pytest.raises(ValueError, match="idx"):
+        em.feed_log_sparse(2000, f1, idx[::-1], t_sub, log_sub)
+    with pytest.raises(ValueError, match="log_sub"):
+        em.feed_log_sparse(2000, f1, idx, t_sub, log_sub[:2])

@@ -75,3 +75,29 @@ def test_ideal_sensor_fires_at_the_exact_blink_edges(static_rig, tmp_path):
 def test_episode_seed_is_identity_based():
     assert episode_seed(0, "box_00", 0) == episode_seed(0, "box_00", 0) != episode_seed(0, "box_00", 1)
     assert episode_seed(0, "box_00", 0) != episode_seed(1, "box_00", 0)
+
+
+@pytest.mark.parametrize("dvs", [DVSParams.ideal(), DVSParams().replace(shot_rate_hz=0.0)])
+def test_sparse_led_updates_equal_dense_composites(rig, dvs):
+    """LED pixels get the same samples either way (identical events); the rest follow the same line."""
+    from evgrasp.record import stream_events
+
+    s = next(s for s in rig.steps if s.leds == "good")
+    t0, t1 = s.t_start_us + 50_000, s.t_start_us + 90_000
+    ev = {}
+    for sparse in (True, False):
+        st = {}
+        ev[sparse] = np.concatenate([e for _, e in stream_events(
+            rig, seed=3, dvs=dvs, sampling=SamplingParams(sparse_leds=sparse), t0_us=t0, t1_us=t1, stats=st)])
+        ev[sparse] = ev[sparse][np.lexsort((ev[sparse]["t"], ev[sparse]["x"], ev[sparse]["y"]))]
+    a, b = ev[True], ev[False]
+    led = np.zeros((rig.camera.height, rig.camera.width), bool)
+    for t in range(t0, t1 + 1, 2000):
+        led |= rig.layers(t).led_id >= 0
+    on_a, on_b = led[a["y"], a["x"]], led[b["y"], b["x"]]
+    assert on_b.sum() > 100  # the blinks
+    if dvs.cutoff_hz == 0:
+        assert a.tobytes() == b.tobytes() or (len(a) == len(b) and np.abs(a["t"] - b["t"]).max() <= 1)
+    else:  # the low-pass cutoff of the rest follows the render interval's ends, not each piece's
+        assert abs(len(a) - len(b)) <= 0.02 * len(b)
+        assert abs(int(on_a.sum()) - int(on_b.sum())) <= 0.02 * on_b.sum()

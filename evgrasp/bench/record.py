@@ -1,7 +1,10 @@
 """End-to-end recording benchmark on the default scene: sim s per wall s, events/s, frames/s,
 and the split between physics, rendering, compositing and emulation.
 
-    python -m evgrasp.bench.record [--object box_00] [--seconds 4] [--step led_good]
+    python -m evgrasp.bench.record [--object box_00] [--seconds 4] [--step led_good] [--dense-leds]
+
+--dense-leds: every pixel gets a composited frame at each LED switching instant (the slower
+reference path) instead of sparse LED-pixel updates.
 
 Both wall and CPU time (this process) are printed: on a shared machine the CPU figures are
 the ones to compare.
@@ -11,7 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from evgrasp.record import stream_events
+from evgrasp.record import SamplingParams, stream_events
 
 
 def main(argv=None) -> int:
@@ -20,6 +23,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=4.0, help="simulated seconds to record")
     ap.add_argument("--step", default="led_good", help="start at this step (led_good, led_bad, object_dark, ...)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dense-leds", action="store_true", help="composite whole frames at LED switching instants")
     a = ap.parse_args(argv)
     from sim.envs import GraspRig, RigConfig
 
@@ -31,7 +35,8 @@ def main(argv=None) -> int:
     sim_s = (t1 - t0) / 1e6
     stats: dict = {}
     w0, c0 = time.perf_counter(), time.process_time()
-    n = sum(len(ev) for _, ev in stream_events(rig, seed=a.seed, t0_us=t0, t1_us=t1, stats=stats))
+    n = sum(len(ev) for _, ev in stream_events(rig, seed=a.seed, t0_us=t0, t1_us=t1, stats=stats,
+                                                   sampling=SamplingParams(sparse_leds=not a.dense_leds)))
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     physics_cpu = build_cpu * sim_s / (rig.duration_us / 1e6)  # the whole episode is simulated at construction
     other = wall - stats["render_s"] - stats["emulate_s"] - stats["compose_s"]

@@ -159,6 +159,69 @@ class DVSEmulator:
             np.exp(u, out=j)
         return self._advance(t_us, u, j)
 
+    def feed_log_sparse(self, t_us: int, log_frame: np.ndarray, idx: np.ndarray, t_sub, log_sub) -> np.ndarray:
+        """Like :meth:`feed_log`, with extra samples for a few pixels: at the times ``t_sub`` (K,) in
+        (previous sample, t_us), the pixels ``idx`` (n,) flat indices take the values ``log_sub`` (K, n).
+
+        Every other pixel goes straight from the previous sample to ``t_us``, which is what dense feeds
+        of its linear interpolation would give (with the low-pass, the cutoff then follows the segment's
+        ends rather than each sub-interval's).  The twin uses it for LED switching instants: only the LED
+        pixels need their own samples.  Returns the events in (previous sample, t_us], sorted by t.
+        """
+        t_us = self._check_time(t_us)
+        t_sub = np.asarray(t_sub, dtype=np.int64).reshape(-1)
+        if len(t_sub) == 0 or self._t0_us is None:
+            return self.feed_log(t_us, log_frame)
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        n_pix = self.width * self.height
+        if len(idx) == 0 or idx.min() < 0 or idx.max() >= n_pix or np.any(np.diff(idx) <= 0):
+            raise ValueError(f"idx must be increasing flat pixel indices in 0..{n_pix - 1}; use np.flatnonzero(mask)")
+        if t_sub[0] <= self._t_last_us or t_sub[-1] >= t_us or np.any(np.diff(t_sub) <= 0):
+            raise ValueError(f"t_sub must increase strictly inside ({self._t_last_us}, {t_us}), got {t_sub.tolist()}")
+        log_sub = np.asarray(log_sub)
+        if log_sub.shape != (len(t_sub), len(idx)) or log_sub.dtype.kind != "f":
+            raise ValueError(f"log_sub must be a float array of shape (K, n) = ({len(t_sub)}, {len(idx)}), "
+                             f"got {log_sub.dtype} {log_sub.shape}")
+        log_frame = self._check_frame(log_frame, "log_frame")
+        p = self.params
+        lo_bound = np.float32(math.log(p.eps) - 1e-6)
+        # the pixels idx as a small emulator state of their own (gathered copies), run through every sample
+        sub = [a[idx] for a in (self._u, self._j, self._y, self._ref, self._c_on, self._c_off, self._drift,
+                                self._t_rel, self._hi, self._lo)]
+        u0, j0, y0, ref, c_on, c_off, drift, t_rel, hi, lo = sub
+        flag_pad = np.zeros(-(-len(idx) // 8) * 8, np.uint8)
+        flag64 = flag_pad.view(np.uint64)
+        k_max = TWO_PI * p.cutoff_hz * 1e-6
+        r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
+        parts, t_prev = [], self._t_last_us
+        final = np.ascontiguousarray(log_frame).reshape(-1)[idx]
+        for t1_us, row in zip([*t_sub.tolist(), t_us], [*log_sub, final]):
+            u1 = np.empty(len(idx), np.float32)
+            if copy_checked_log(np.ascontiguousarray(row, dtype=np.float32), u1, lo_bound):
+                raise ValueError(f"log_sub must be log(I + eps) with I >= 0: finite and >= log(eps)="
+                                 f"{math.log(p.eps):.4g}")
+            j1 = np.exp(u1) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else u1
+            y1 = np.empty(len(idx), np.float32)
+            t0, t1 = float(t_prev - self._t0_us), float(t1_us - self._t0_us)
+            shot_r = self._noise.random(4 * self._noise.poisson(r_max * len(idx) * (t1 - t0) * 1e-6)) \
+                if r_max > 0 else _NO_RANDOM
+            ev = advance(u1, j1, u0, j0, y0, y1, ref, c_on, c_off, drift, t_rel, hi, lo, flag_pad, flag64,
+                         t0, t1, self._t0_us, self.width, k_max, p.i_ref, float(p.refractory_us),
+                         shot_r, p.shot_rate_hz, r_max, 256)
+            flat = idx[ev["y"].astype(np.int64) * self.width + ev["x"]]  # sub index -> pixel
+            ev["x"], ev["y"] = flat % self.width, flat // self.width
+            parts.append(ev)
+            u0, j0, y0, t_prev = u1, j1, y1, t1_us
+        # every pixel straight to t_us; the pixels idx then take the state of their own run
+        full = self.feed_log(t_us, log_frame)
+        for a, v in zip((self._y, self._ref, self._t_rel, self._hi, self._lo), (y0, ref, t_rel, hi, lo)):
+            a[idx] = v
+        mine = np.zeros(n_pix, bool)
+        mine[idx] = True
+        parts.append(full[~mine[full["y"].astype(np.int64) * self.width + full["x"]]])
+        ev = np.concatenate(parts)
+        return ev[np.argsort(ev["t"], kind="stable")]
+
     def _free_buffers(self) -> tuple:
         """(u, j) float32 input buffers not held as the state (two pairs, reused: no allocation per frame)."""
         pairs = self._pool
