@@ -286,3 +286,22 @@ def test_fused_batchnorm_gives_same_outputs():
     with torch.no_grad():
         for a, b in zip(net(x), fused(x)):
             assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+
+
+def test_postprocess_ranks_by_grasp_probability_or_by_class():
+    """Box 0: p(no grasp) 0.2, the rest spread evenly over the 19 angles; box 1: p(no grasp) 0.6 and
+    0.4 on one angle.  'grasp' ranks box 0 first (0.8 > 0.4); 'class' box 1 (0.4 > 0.8 / 19)."""
+    from evgrasp.detect.infer import postprocess
+
+    cfg = DetectorConfig(input_hw=(100, 100), num_angle_bins=19)
+    priors = torch.tensor([[0.25, 0.5, 0.2, 0.1], [0.75, 0.5, 0.2, 0.1]])
+    p = torch.full((2, 20), 1e-9)
+    p[0, 0], p[0, 1:] = 0.2, 0.8 / 19
+    p[1, 0], p[1, 5] = 0.6, 0.4
+    conf, loc = p.log(), torch.zeros(2, 4)
+    g = postprocess(loc, conf, priors, cfg, 200, 100, score="grasp")
+    c = postprocess(loc, conf, priors, cfg, 200, 100, score="class")
+    assert g.scores[0] == pytest.approx(0.8) and g.grasps[0, 0] == pytest.approx(50.0)
+    assert c.scores[0] == pytest.approx(0.4) and c.grasps[0, 0] == pytest.approx(150.0) and c.labels[0] == 5
+    with pytest.raises(ValueError, match="score"):
+        postprocess(loc, conf, priors, cfg, 200, 100, score="objectness")

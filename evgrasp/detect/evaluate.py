@@ -1,7 +1,7 @@
 """Evaluation with the rectangle metric (Section VI-B, VI-C): Tables I and II, bright and dark, and Fig. 15.
 
     python -m evgrasp.detect.evaluate RUN DATASET_DIR [--split image_wise|object_wise] [--fold F]
-        [--source gt|tracked] [--all-frames] [--out DIR] [--time]
+        [--source gt|tracked] [--all-frames] [--out DIR] [--time] [--score grasp|class]
 
 RUN: a checkpoint, a run folder (its last.pt), or a folder of run folders (e.g. one image-wise and one
 object-wise run): each run is evaluated on the test fold of its own split (or --split) of DATASET_DIR's
@@ -23,7 +23,7 @@ import torch
 from evgrasp import metrics
 
 from .data import SOURCES, SPLITS, read_frames, read_info, read_positives, split_indices
-from .infer import GraspDetector, load_checkpoint
+from .infer import SCORES, GraspDetector, load_checkpoint
 
 __all__ = ["find_runs", "predict_frames", "evaluate_run", "evaluate", "plot_detections", "time_inference"]
 
@@ -52,10 +52,11 @@ def predict_frames(detector: GraspDetector, frames: np.ndarray, batch: int = 64)
     return out
 
 
-def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False) -> dict:
-    """Per-lighting Table I/II accuracies against both annotation sources, for one run."""
+def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False, score="grasp") -> dict:
+    """Per-lighting Table I/II accuracies against both annotation sources, for one run.
+    score: how detections are ranked (``evgrasp.detect.infer.postprocess``)."""
     net, ck = load_checkpoint(ckpt_path)
-    det = GraspDetector(net)
+    det = GraspDetector(net, score=score)
     split = split or ck.get("split", "image_wise")
     fold = ck.get("fold", 0) if fold is None else fold
     info = read_info(dataset_dir)
@@ -63,7 +64,8 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     frames = read_frames(dataset_dir, idx)
     dets = predict_frames(det, frames)
     res = {"checkpoint": str(ckpt_path), "dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold,
-           "frames": "all" if all_frames else "test fold", "n_frames": int(len(idx)), "by_source": {}}
+           "frames": "all" if all_frames else "test fold", "n_frames": int(len(idx)), "score": score,
+           "by_source": {}}
     for source in info.sources:
         gts = read_positives(dataset_dir, idx, source)
         has = np.array([len(g) > 0 for g in gts])
@@ -144,7 +146,7 @@ def plot_detections(frames, gts, dets, titles, path, multi_threshold=0.3, max_mu
 
 
 def evaluate(run, dataset_dir, out=None, split=None, fold=None, source="gt", all_frames=False,
-             n_figure=5, timing=False, seed=0) -> dict:
+             n_figure=5, timing=False, seed=0, score="grasp") -> dict:
     """Evaluate every run under ``run``; write results.json, tables.md, fig15.png to ``out``."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
@@ -156,7 +158,7 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source="gt", all
     info = read_info(dataset_dir)
     results, table_rows, lines = {"runs": []}, {}, []
     for ck in runs:
-        r = evaluate_run(ck, dataset_dir, split, fold, all_frames)
+        r = evaluate_run(ck, dataset_dir, split, fold, all_frames, score)
         idx, frames, dets = r.pop("_cache")
         name = SPLIT_NAMES[r["split"]]
         if source not in r["by_source"]:
@@ -188,7 +190,7 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source="gt", all
             plot_detections(frames[pick], [gts[i] for i in pick], [dets[i] for i in pick], titles,
                             out / f"fig15_{r['split']}.png")
     md = [f"Top-1 accuracy on `{dataset_dir}` against the `{source}` annotations "
-          f"({'all frames' if all_frames else 'test folds'}).", "",
+          f"({'all frames' if all_frames else 'test folds'}; detections ranked by the {score} score).", "",
           metrics.tables_markdown(table_rows), "",
           "Accuracy at (Jaccard 25%, 30°) against each annotation source:", "",
           "| split | run | annotations | frames | accuracy (%) |", "|---|---|---|---|---|", *lines]
@@ -214,8 +216,10 @@ def main(argv=None):
     ap.add_argument("--all-frames", action="store_true", help="evaluate every frame, not a test fold")
     ap.add_argument("--out", help="output folder (default RUN/eval)")
     ap.add_argument("--time", action="store_true", help="also time single-core inference")
+    ap.add_argument("--score", default="grasp", choices=SCORES,
+                    help="rank detections by 1 - p(no grasp) ('grasp') or by the angle class's probability ('class')")
     a = ap.parse_args(argv)
-    evaluate(a.run, a.dataset, a.out, a.split, a.fold, a.source, a.all_frames, timing=a.time)
+    evaluate(a.run, a.dataset, a.out, a.split, a.fold, a.source, a.all_frames, timing=a.time, score=a.score)
     out = Path(a.out) if a.out else (Path(a.run) if Path(a.run).is_dir() else Path(a.run).parent) / "eval"
     print((out / "tables.md").read_text())
 

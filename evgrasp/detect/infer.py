@@ -17,13 +17,13 @@ from .box_utils import decode, label_to_angle, nms, point_form
 from .data import frame_to_tensor
 from .model import DetectorConfig, GraspSSD, build_detector
 
-__all__ = ["Detections", "GraspDetector", "load_checkpoint", "postprocess", "fuse_batchnorm"]
+__all__ = ["SCORES", "Detections", "GraspDetector", "load_checkpoint", "postprocess", "fuse_batchnorm"]
 
 
 @dataclass(frozen=True)
 class Detections:
     """Grasps of one frame, best first. grasps (K, 5) [cx, cy, w, h, theta_deg] pixels; corners (K, 4, 2);
-    scores (K,) softmax probability of the angle class; labels (K,) 1..C."""
+    scores (K,) confidence (see ``postprocess``); labels (K,) angle class 1..C."""
     grasps: np.ndarray
     corners: np.ndarray
     scores: np.ndarray
@@ -36,14 +36,27 @@ class Detections:
         return Detections(self.grasps[:k], self.corners[:k], self.scores[:k], self.labels[:k])
 
 
+SCORES = ("grasp", "class")
+
+
 def postprocess(loc: torch.Tensor, conf: torch.Tensor, priors: torch.Tensor, config: DetectorConfig,
                 width_px: int, height_px: int, score_threshold: float = 0.05, nms_iou: float = 0.45,
-                max_detections: int = 50, top_k: int = 200) -> Detections:
+                max_detections: int = 50, top_k: int = 200, score: str = "grasp") -> Detections:
     """One image's head outputs loc (P, 4), conf (P, C+1) logits -> Detections in pixels of a
-    width_px x height_px frame.  Per-class NMS on the axis-aligned boxes (SSD), then sorted by score."""
+    width_px x height_px frame.  Per-class NMS on the axis-aligned boxes (SSD), then sorted by score.
+
+    Each default box gives one grasp: its box, and the angle of its most probable class (Section V-C).
+    score "grasp": 1 - p(no grasp), the probability that the box holds a grasp at any angle; "class":
+    the probability of that one angle class (plain SSD).  The angle classes of one grasp are not rival
+    objects: a round object's box spreads its probability over many angles and loses to a confident
+    box elsewhere under "class" ranking, so top-1 is ranked by "grasp" unless asked otherwise.
+    """
+    if score not in SCORES:
+        raise ValueError(f"score must be one of {SCORES}, got {score!r}")
     boxes = decode(loc, priors, config.variances)  # (P, 4) normalised center form
-    probs = torch.softmax(conf, dim=-1)[:, 1:]  # (P, C)
-    scores, cls = probs.max(dim=1)
+    p = torch.softmax(conf, dim=-1)
+    cls_p, cls = p[:, 1:].max(dim=1)
+    scores = 1.0 - p[:, 0] if score == "grasp" else cls_p
     keep = scores > score_threshold
     if keep.sum() == 0:  # always return at least the best default box
         keep = scores == scores.max()
@@ -108,10 +121,13 @@ class GraspDetector:
     """
 
     def __init__(self, net: GraspSSD, score_threshold: float = 0.05, nms_iou: float = 0.45,
-                 max_detections: int = 50):
+                 max_detections: int = 50, score: str = "grasp"):
+        if score not in SCORES:
+            raise ValueError(f"score must be one of {SCORES}, got {score!r}")
         self.net = fuse_batchnorm(net) if net.config.batch_norm else net.eval()
         self.config = net.config
         self.score_threshold, self.nms_iou, self.max_detections = score_threshold, nms_iou, max_detections
+        self.score = score
 
     @classmethod
     def from_checkpoint(cls, path, **kw) -> "GraspDetector":
@@ -135,7 +151,7 @@ class GraspDetector:
         h, w = frames.shape[1:3]
         loc, conf = self.net(frame_to_tensor(frames, self.config.input_hw))
         return [postprocess(loc[i], conf[i], self.net.priors, self.config, w, h, self.score_threshold,
-                            self.nms_iou, self.max_detections) for i in range(len(frames))]
+                            self.nms_iou, self.max_detections, score=self.score) for i in range(len(frames))]
 
     def predict(self, frame, t0_us: int | None = None, t1_us: int | None = None, width: int = 240,
                 height: int = 180) -> Detections:
