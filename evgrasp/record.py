@@ -114,6 +114,7 @@ class _Recorder:
         self.timing = {"render_s": 0.0, "emulate_s": 0.0, "compose_s": 0.0}
         self.renders = 0
         self.feeds = 0
+        self.switches = switch_times(rig, -1, int(rig.duration_us))  # every LED switching instant, once
 
     def sample(self, t_us):
         """Render at t: (log base (H,W), led_id (H,W), log of the lit value of each LED (4,),
@@ -173,7 +174,8 @@ class _Recorder:
             return
         t = time.perf_counter()
         t_sub, near = [], []
-        for ts in switch_times(self.rig, ta, tb - 1):
+        sw = self.switches
+        for ts in sw[np.searchsorted(sw, ta, "right"):np.searchsorted(sw, tb - 1, "right")]:
             # the old state up to the instant, the new one from it: an exact edge
             t_sub += [tf for tf in (ts - 1, ts) if tf > max(ta, t_sub[-1] if t_sub else ta)]
             near += [A if (ts - ta) * 2 < (tb - ta) else B] * (len(t_sub) - len(near))
@@ -182,13 +184,20 @@ class _Recorder:
         # Only LED pixels leave the straight line from A to B between the renders.
         idx = np.union1d(A[3], B[3]) if t_sub and self.sampling.sparse_leds else None
         if idx is not None and len(idx):
-            a = ((np.asarray(t_sub) - ta) / (tb - ta)).astype(np.float32)[:, None]
+            t_arr = np.asarray(t_sub)
+            a = ((t_arr - ta) / (tb - ta)).astype(np.float32)[:, None]
             sub = (1 - a) * A[0].reshape(-1)[idx] + a * B[0].reshape(-1)[idx]
-            for k, (tf, smp) in enumerate(zip(t_sub, near)):
-                lid = smp[1].reshape(-1)[idx]
-                lit = np.flatnonzero(lid >= 0)
-                lit = lit[self.rig.led_state(tf)[lid[lit]]]
-                sub[k, lit] = smp[2][lid[lit]]
+            states = self.rig.led_state(t_arr)  # (K, 4)
+            from_b = np.array([smp is B for smp in near])
+            for smp, rows in ((A, ~from_b), (B, from_b)):  # light the LED pixels of the nearer render
+                lid = smp[1].reshape(-1)[idx].astype(np.intp)
+                has = np.flatnonzero(lid >= 0)
+                if not rows.any() or not len(has):
+                    continue
+                blk = sub[rows]
+                lit = states[rows][:, lid[has]]
+                blk[:, has] = np.where(lit, smp[2][lid[has]], blk[:, has])
+                sub[rows] = blk
             sparse = (idx, t_sub, sub)
         elif idx is None:
             for tf, smp in zip(t_sub, near):

@@ -371,6 +371,23 @@ def test_skipping_hidden_groups_changes_no_pixel(rig):
         assert not (set(np.unique(seg).tolist()) & arm_geoms)
 
 
+def test_coarse_wrist_tessellation_changes_no_led_pixel(monkeypatch):
+    """The wrist renderer draws cylinders with WRIST_NUMSTACKS stacks: the same LED pixels and
+    (to rasterisation ties) the same image as MuJoCo's default tessellation."""
+    import sim.envs.rig as rig_mod
+
+    rigs = {}
+    for stacks in (rig_mod.WRIST_NUMSTACKS, 16):
+        monkeypatch.setattr(rig_mod, "WRIST_NUMSTACKS", stacks)
+        rigs[stacks] = GraspRig(RigConfig.smoke(object_name="box_00"), seed=3)
+    s = next(s for s in rigs[16].steps if s.leds == "good")
+    for t in np.linspace(s.t_start_us + 1000, s.t_end_us - 1000, 12).astype(np.int64):
+        a, b = (r.layers(int(t)) for r in rigs.values())
+        assert (b.led_id >= 0).sum() > 0
+        np.testing.assert_array_equal(a.led_id, b.led_id)
+        assert np.count_nonzero(a.base != b.base) <= 5
+
+
 def test_black_object_is_not_mistaken_for_an_unlit_led(monkeypatch):
     """An object coloured pure black still renders > 0 (colour floor), so only LEDs map to led_off."""
     import sim.envs.rig as rig_module

@@ -6,7 +6,7 @@ import numbers
 
 import numpy as np
 
-from evgrasp.emulator.kernels import TWO_PI, add_eps_checked, advance, copy_checked_log
+from evgrasp.emulator.kernels import TWO_PI, add_eps_checked, advance, advance_path, copy_checked_log
 from evgrasp.emulator.params import DVSParams
 from evgrasp.events import EVENT_DTYPE, empty_events
 
@@ -182,44 +182,44 @@ class DVSEmulator:
         if log_sub.shape != (len(t_sub), len(idx)) or log_sub.dtype.kind != "f":
             raise ValueError(f"log_sub must be a float array of shape (K, n) = ({len(t_sub)}, {len(idx)}), "
                              f"got {log_sub.dtype} {log_sub.shape}")
+        if len(idx) >= 65535:
+            raise ValueError(f"feed_log_sparse takes fewer than 65535 pixels, got {len(idx)}; use feed_log for dense frames")
         log_frame = self._check_frame(log_frame, "log_frame")
         p = self.params
-        lo_bound = np.float32(math.log(p.eps) - 1e-6)
+        path = np.empty((len(t_sub) + 1, len(idx)), np.float32)  # the samples of the pixels idx, then t_us
+        path[:-1] = log_sub
+        path[-1] = np.ascontiguousarray(log_frame).reshape(-1)[idx]
+        flat = path.reshape(-1)
+        if copy_checked_log(flat, flat, np.float32(math.log(p.eps) - 1e-6)):
+            raise ValueError(f"log_sub and log_frame must be log(I + eps) with I >= 0: finite and >= "
+                             f"log(eps)={math.log(p.eps):.4g}")
+        j_path = np.exp(path) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else path
+        t_all = np.append(t_sub, t_us)
+        r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
+        if r_max > 0:
+            shot_n = self._noise.poisson(r_max * len(idx) * np.diff(t_all, prepend=self._t_last_us) * 1e-6)
+            shot_r = self._noise.random(4 * int(shot_n.sum()))
+        else:
+            shot_n, shot_r = np.zeros(len(t_all), np.int64), _NO_RANDOM
         # the pixels idx as a small emulator state of their own (gathered copies), run through every sample
         sub = [a[idx] for a in (self._u, self._j, self._y, self._ref, self._c_on, self._c_off, self._drift,
                                 self._t_rel, self._hi, self._lo)]
         u0, j0, y0, ref, c_on, c_off, drift, t_rel, hi, lo = sub
         flag_pad = np.zeros(-(-len(idx) // 8) * 8, np.uint8)
-        flag64 = flag_pad.view(np.uint64)
-        k_max = TWO_PI * p.cutoff_hz * 1e-6
-        r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
-        parts, t_prev = [], self._t_last_us
-        final = np.ascontiguousarray(log_frame).reshape(-1)[idx]
-        for t1_us, row in zip([*t_sub.tolist(), t_us], [*log_sub, final]):
-            u1 = np.empty(len(idx), np.float32)
-            if copy_checked_log(np.ascontiguousarray(row, dtype=np.float32), u1, lo_bound):
-                raise ValueError(f"log_sub must be log(I + eps) with I >= 0: finite and >= log(eps)="
-                                 f"{math.log(p.eps):.4g}")
-            j1 = np.exp(u1) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else u1
-            y1 = np.empty(len(idx), np.float32)
-            t0, t1 = float(t_prev - self._t0_us), float(t1_us - self._t0_us)
-            shot_r = self._noise.random(4 * self._noise.poisson(r_max * len(idx) * (t1 - t0) * 1e-6)) \
-                if r_max > 0 else _NO_RANDOM
-            ev = advance(u1, j1, u0, j0, y0, y1, ref, c_on, c_off, drift, t_rel, hi, lo, flag_pad, flag64,
-                         t0, t1, self._t0_us, self.width, k_max, p.i_ref, float(p.refractory_us),
-                         shot_r, p.shot_rate_hz, r_max, 256)
-            flat = idx[ev["y"].astype(np.int64) * self.width + ev["x"]]  # sub index -> pixel
-            ev["x"], ev["y"] = flat % self.width, flat // self.width
-            parts.append(ev)
-            u0, j0, y0, t_prev = u1, j1, y1, t1_us
+        ev_sub = advance_path(path, j_path, (t_all - self._t0_us).astype(np.float64), u0, j0, y0, ref, c_on, c_off,
+                              drift, t_rel, hi, lo, flag_pad, flag_pad.view(np.uint64),
+                              float(self._t_last_us - self._t0_us), self._t0_us, TWO_PI * p.cutoff_hz * 1e-6,
+                              p.i_ref, float(p.refractory_us), shot_r, shot_n.astype(np.int64), p.shot_rate_hz,
+                              r_max, idx, self.width)
         # every pixel straight to t_us; the pixels idx then take the state of their own run
         full = self.feed_log(t_us, log_frame)
         for a, v in zip((self._y, self._ref, self._t_rel, self._hi, self._lo), (y0, ref, t_rel, hi, lo)):
             a[idx] = v
-        mine = np.zeros(n_pix, bool)
-        mine[idx] = True
-        parts.append(full[~mine[full["y"].astype(np.int64) * self.width + full["x"]]])
-        ev = np.concatenate(parts)
+        mine = self._flag  # scratch (pass A rewrites it every feed)
+        mine[:] = 0
+        mine[idx] = 1
+        full = full[mine[full["y"].astype(np.int64) * self.width + full["x"]] == 0]
+        ev = np.concatenate([ev_sub, full])
         return ev[np.argsort(ev["t"], kind="stable")]
 
     def _free_buffers(self) -> tuple:

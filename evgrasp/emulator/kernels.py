@@ -491,3 +491,46 @@ def advance(u1, j1, u0, j0, y0, y1, ref, c_on, c_off, drift, t_rel, hi, lo, flag
     ev = np.empty(et.shape[0], dtype=EVENT_RECORD)
     finish_events(et, ei, ep, t0_us, width, ev["t"], ev["x"], ev["y"], ev["p"])
     return ev
+
+
+@njit(cache=True, nogil=True)
+def advance_path(u_path, j_path, t_path, u0, j0, y0, ref, c_on, c_off, drift, t_rel, hi, lo, flag_pad, flag64,
+                 t0, t0_us, k_max, i_ref, refr, shot_r, shot_n, shot_rate_hz, r_max_hz, idx, width):
+    """A few pixels through several samples: ``advance`` for each step, the state held in sub-arrays.
+
+    u_path, j_path (K, n): the samples at the relative times t_path (K,) (us, increasing, after t0);
+    u0, j0, y0 and the other state arrays (n,) hold the pixels' state at t0 and are updated in place
+    (y0 ends as the photoreceptor output at t_path[-1]).  shot_r: the uniform numbers of every step in
+    turn, 4 shot_n[k] of them for step k.  idx (n,): the flat pixel index of each sub-array entry, width:
+    the sensor's, for the events' coordinates.  Returns EVENT_DTYPE events sorted by t.
+    """
+    K, n = u_path.shape
+    cur, nxt = y0, np.empty_like(y0)
+    ua, ja = u0, j0
+    parts = []
+    total = 0
+    off = 0
+    ta = t0
+    for k in range(K):
+        m = 4 * shot_n[k]
+        ev = advance(u_path[k], j_path[k], ua, ja, cur, nxt, ref, c_on, c_off, drift, t_rel, hi, lo, flag_pad,
+                     flag64, ta, t_path[k], t0_us, n + 1, k_max, i_ref, refr, shot_r[off:off + m],
+                     shot_rate_hz, r_max_hz, 64)
+        off += m
+        parts.append(ev)
+        total += ev.shape[0]
+        ua, ja, ta = u_path[k], j_path[k], t_path[k]
+        cur, nxt = nxt, cur
+    if K % 2 == 1:
+        y0[:] = cur
+    out = np.empty(total, dtype=EVENT_RECORD)
+    q = 0
+    for ev in parts:
+        for e in range(ev.shape[0]):
+            pix = idx[np.int64(ev[e]["x"])]  # advance ran with width n + 1: x is the sub-array index
+            out[q]["t"] = ev[e]["t"]
+            out[q]["x"] = pix % width
+            out[q]["y"] = pix // width
+            out[q]["p"] = ev[e]["p"]
+            q += 1
+    return out
