@@ -27,15 +27,27 @@ STAGES = ("generate", "frequency", "tracking", "dataset", "train", "evaluate", "
 
 def _run(cmd: list, log: Path) -> None:
     """Run one stage as its own process (its own CLI), teeing output to ``log``; fail loudly."""
-    print("$ " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
+    _run_parallel([cmd], [log])
+
+
+def _run_parallel(cmds: list, logs: list) -> None:
+    """Run commands side by side (one log each), wait for all; fail loudly naming the first that failed."""
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(ROOT)}
-    with open(log, "a") as f:
+    procs = []
+    for cmd, log in zip(cmds, logs):
+        print("$ " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
+        f = open(log, "a")
         f.write("$ " + " ".join(map(str, cmd)) + "\n")
         f.flush()
-        r = subprocess.run([str(c) for c in cmd], cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT)
-    if r.returncode != 0:
-        tail = log.read_text().splitlines()[-15:]
-        raise SystemExit(f"error: stage failed ({r.returncode}): {' '.join(map(str, cmd))}\n" + "\n".join(tail))
+        procs.append((cmd, log, f, subprocess.Popen([str(c) for c in cmd], cwd=ROOT, env=env, stdout=f,
+                                                    stderr=subprocess.STDOUT)))
+    codes = [p.wait() for *_, p in procs]
+    for (_, _, f, _) in procs:
+        f.close()
+    for (cmd, log, _, _), rc in zip(procs, codes):
+        if rc != 0:
+            tail = log.read_text().splitlines()[-15:]
+            raise SystemExit(f"error: stage failed ({rc}): {' '.join(map(str, cmd))}\n" + "\n".join(tail))
 
 
 def main(argv=None) -> int:
@@ -45,7 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="work folder (default runs/paper or runs/paper-quick)")
     ap.add_argument("--objects", type=int, default=None, help="objects to generate (default 91; quick 4)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--workers", type=int, default=1, help="generation worker processes")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="generation worker processes; with 2 or more the two detector trainings run side by side")
     ap.add_argument("--train-minutes", type=float, default=None, help="training budget per split (default 60; quick 2)")
     ap.add_argument("--report", default=None, help="report path (default docs/validation.md; quick: OUT/validation.md)")
     ap.add_argument("--redo", nargs="*", default=[], choices=STAGES, help="rerun these stages even if done")
@@ -61,12 +74,16 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     times = {}
 
-    def stage(name, done: Path, cmds):
-        if done.exists() and name not in a.redo:
-            print(f"[{name}] done already ({done})")
+    def stage(name, done, cmds, parallel=False):
+        """done: the output file (or files) whose existence says the stage is complete."""
+        done = [done] if isinstance(done, Path) else list(done)
+        if all(d.exists() for d in done) and name not in a.redo:
+            print(f"[{name}] done already ({', '.join(map(str, done))})")
             return
         s = time.perf_counter()
-        for c in cmds:
+        if parallel:
+            _run_parallel(cmds, [out / f"reproduce.{name}{i}.log" for i in range(len(cmds))])
+        for c in ([] if parallel else cmds):
             _run(c, log)
         times[name] = time.perf_counter() - s
         print(f"[{name}] {times[name]:.0f} s", flush=True)
@@ -89,9 +106,13 @@ def main(argv=None) -> int:
            [py, "-m", "evgrasp.dataset", "validate", ds, "--json", out / "annotation.json"],
            [py, "-m", "evgrasp.dataset", "figures", ds, "--out", out / "figures"]])
     runs = out / "detect"
-    stage("train", runs / "object_wise" / "run.json",
-          [[py, "-m", "evgrasp.detect.train", ds, "--out", runs / split, "--split", split, "--max-minutes",
-            str(minutes), "--seed", str(a.seed), "--no-progress"] for split in ("image_wise", "object_wise")])
+    # With two or more workers the two splits train side by side, one thread each.
+    side = a.workers >= 2
+    splits = ("image_wise", "object_wise")
+    stage("train", [runs / sp / "finished.json" for sp in splits],
+          [[py, "-m", "evgrasp.detect.train", ds, "--out", runs / sp, "--split", sp, "--max-minutes",
+            str(minutes), "--seed", str(a.seed), "--no-progress"] + (["--threads", "1"] if side else [])
+           + ([] if "train" in a.redo else ["--resume"]) for sp in splits], parallel=side)
     stage("evaluate", out / "detect_eval" / "results.json",
           [[py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval", "--time"],
            [py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval_tracked", "--source",

@@ -153,6 +153,18 @@ def test_resume_continues_identically(tiny_dataset, tmp_path):
     for k in a:
         assert torch.allclose(a[k].float(), b[k].float(), atol=1e-6), k
     assert not list((tmp_path / "b").glob("*.tmp"))
+    assert json.loads((tmp_path / "b" / "finished.json").read_text())["epochs_done"] == 2
+
+
+def test_resume_of_a_spent_time_budget_trains_no_more(tiny_dataset, tmp_path):
+    torch.set_num_threads(1)
+    tc = TrainConfig(epochs=5, batch_size=2, lr=0.01, max_minutes=1e-6)  # spent after the first epoch
+    kw = dict(split="image_wise", fold=0, seed=3, progress=False, log=lambda s: None, plot_every=10**9)
+    assert len(train(tiny_dataset, tmp_path / "r", TINY, tc, **kw)) == 1
+    before = (tmp_path / "r" / "last.pt").read_bytes()
+    (tmp_path / "r" / "finished.json").unlink()  # as if interrupted before the end
+    assert len(train(tiny_dataset, tmp_path / "r", TINY, tc, resume=True, **kw)) == 1
+    assert (tmp_path / "r" / "last.pt").read_bytes() == before and (tmp_path / "r" / "finished.json").exists()
 
 
 def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):

@@ -3,7 +3,8 @@
     python -m evgrasp.detect.train DATASET_DIR --out RUN_DIR [--split image_wise|object_wise] [--fold 0]
         [--config cpu|paper] [--epochs E] [--batch-size B] [--lr LR] [--seed S] [--resume]
 
-RUN_DIR gets last.pt (written every epoch, atomically), history.csv and loss.png.  Training frames are the
+RUN_DIR gets last.pt (written every epoch, atomically), history.csv, loss.png, and finished.json when the
+run is complete (every epoch, or the --max-minutes limit).  Training frames are the
 fold's train set; its test set is only used for a monitoring loss, never for choosing the model.
 """
 from __future__ import annotations
@@ -177,6 +178,9 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
             "train": dataclasses.asdict(tc), "n_train": int(len(train_idx)), "n_test": int(len(test_idx))}
     (run_dir / "run.json").write_text(json.dumps({**meta, "detector": detector.to_dict()}, indent=1))
     t_start = time.time() - elapsed_s  # the time budget spans resumed runs
+    if tc.max_minutes > 0 and elapsed_s / 60 > tc.max_minutes and history:
+        log(f"{ckpt_path}: the {tc.max_minutes} min budget was spent already; nothing to resume")
+        start_epoch = tc.epochs
     net.train()
     for epoch in range(start_epoch, tc.epochs):
         sums, n_img, t0 = np.zeros(3), 0, time.time()
@@ -213,6 +217,11 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
         if tc.max_minutes > 0 and (time.time() - t_start) / 60 > tc.max_minutes:
             log(f"stopping after epoch {epoch + 1}: time limit {tc.max_minutes} min reached")
             break
+    # the run is complete (all epochs, or the time limit): what a pipeline waits for
+    done = {**meta, "epochs_done": len(history), "minutes": (time.time() - t_start) / 60,
+            "last": history[-1] if history else None}
+    (run_dir / "finished.json.tmp").write_text(json.dumps(done, indent=1))
+    os.replace(run_dir / "finished.json.tmp", run_dir / "finished.json")
     return history
 
 

@@ -49,8 +49,8 @@ STEP_NAMES = ("led_good", "led_bad", "object_dark", "object_bright")  # Section 
 # Each LED is drawn lit in its own pure colour, so its pixels are found by exact colour
 # (no scene pixel reaches 1.0 in any channel; see scene.xml's light budget).
 LED_COLOURS = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0]], dtype=np.float64)
-LED_GROUP = {"good": 4, "bad": 5}
-WRIST_NUMSTACKS = 2  # tessellation of the wrist camera's primitives (see GraspRig._get_renderer)  # MuJoCo geom groups; 0-2 scene/visual, 3 collision
+LED_GROUP = {"good": 4, "bad": 5}  # MuJoCo geom groups; 0-2 scene/visual, 3 collision
+WRIST_NUMSTACKS = 2  # tessellation of the wrist camera's primitives (see GraspRig._get_renderer)
 MAX_TRACKING_ERROR_M = 0.02  # camera position error allowed (default motion: ~1 mm, smoke: ~6 mm)
 MIN_SCENE_RGB = 0.02  # x ambient 0.3 x 255 = 1.5: every scene pixel >= 1 in some channel
 ARM_BASE_POS_M = (-0.45, 0.0, 0.0)  # arm base on the table, 0.45 m behind the object
@@ -268,6 +268,10 @@ class GraspRig:
                            for i, n in enumerate(STEP_NAMES))
         self.duration_us = self.steps[-1].t_end_us
 
+        W, H = self.camera.width, self.camera.height  # camera-frame rays through the image corners
+        uv1 = np.array([[-0.5, -0.5, 1], [W - 0.5, -0.5, 1], [-0.5, H - 0.5, 1], [W - 0.5, H - 0.5, 1]])
+        self._corner_rays = np.linalg.solve(self.camera.K, uv1.T).T
+
         # --- model
         self._build_model()
         self._simulate()
@@ -462,9 +466,7 @@ class GraspRig:
         they cost ~60 % of a wrist render.
         """
         P = self._cam_pose()
-        W, H = self.camera.width, self.camera.height
-        uv1 = np.array([[-0.5, -0.5, 1], [W - 0.5, -0.5, 1], [-0.5, H - 0.5, 1], [W - 0.5, H - 0.5, 1]])
-        d = (np.linalg.solve(self.camera.K, uv1.T)).T @ P[:3, :3].T
+        d = self._corner_rays @ P[:3, :3].T
         c = P[:3, 3]
         if c[2] <= 0 or np.any(d[:, 2] >= 0):
             return True
