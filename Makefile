@@ -28,10 +28,10 @@ bench: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m evgrasp.bench
 
 paper: $(STAMP)
-	MUJOCO_GL=egl $(BIN)/python generate.py reproduce
+	MUJOCO_GL=egl $(BIN)/python generate.py reproduce --workers 2
 
 paper-quick: $(STAMP)
-	MUJOCO_GL=egl $(BIN)/python generate.py reproduce --quick
+	MUJOCO_GL=egl $(BIN)/python generate.py reproduce --quick --workers 2
 
 clean:
 	rm -rf $(VENV) build *.egg-info
