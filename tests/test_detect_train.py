@@ -158,9 +158,10 @@ def test_resume_continues_identically(tiny_dataset, tmp_path):
 
 def test_resume_of_a_spent_time_budget_trains_no_more(tiny_dataset, tmp_path):
     torch.set_num_threads(1)
-    tc = TrainConfig(epochs=5, batch_size=2, lr=0.01, max_minutes=1e-6)  # spent after the first epoch
+    tc = TrainConfig(epochs=5, batch_size=2, lr=0.01, max_minutes=1e-6)  # spent after the first step
     kw = dict(split="image_wise", fold=0, seed=3, progress=False, log=lambda s: None, plot_every=10**9)
-    assert len(train(tiny_dataset, tmp_path / "r", TINY, tc, **kw)) == 1
+    hist = train(tiny_dataset, tmp_path / "r", TINY, tc, **kw)
+    assert len(hist) == 1 and hist[0]["frames"] == 2  # stopped mid-epoch, after one batch
     before = (tmp_path / "r" / "last.pt").read_bytes()
     (tmp_path / "r" / "finished.json").unlink()  # as if interrupted before the end
     assert len(train(tiny_dataset, tmp_path / "r", TINY, tc, resume=True, **kw)) == 1

@@ -45,7 +45,7 @@ class TrainConfig:
     neg_pos_ratio: float = 3.0
     alpha: float = 1.0
     clip_grad_norm: float = 10.0  # 0 = off; guards the first steps of training from scratch
-    max_minutes: float = 0.0  # > 0: stop after the epoch that passes this wall time; the lr decay follows it
+    max_minutes: float = 0.0  # > 0: stop at the step that passes this wall time; the lr decay follows it
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1:
@@ -185,10 +185,14 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
     for epoch in range(start_epoch, tc.epochs):
         sums, n_img, t0 = np.zeros(3), 0, time.time()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", disable=not progress, leave=False)
+        out_of_time = False
         for it, (x, boxes, labels) in enumerate(bar):
             step = epoch * steps_per_epoch + it
+            tf = (time.time() - t_start) / (60 * tc.max_minutes) if tc.max_minutes > 0 else 0.0
+            if tf > 1.0 and n_img:  # the budget is spent: end here, mid-epoch (the lr has decayed already)
+                out_of_time = True
+                break
             for g in opt.param_groups:
-                tf = (time.time() - t_start) / (60 * tc.max_minutes) if tc.max_minutes > 0 else 0.0
                 g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr, tf)
             loc_t, conf_t = match_batch(boxes, labels, priors, tc.match_threshold, detector.variances)
             x = x.to(device, memory_format=torch.channels_last)
@@ -202,7 +206,7 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
             n_img += len(x)
             bar.set_postfix(loss=f"{loss.item():.3f}")
         row = {"epoch": epoch + 1, "loss": sums[0] / n_img, "loss_c": sums[1] / n_img, "loss_r": sums[2] / n_img,
-               "lr": opt.param_groups[0]["lr"], "seconds": time.time() - t0}
+               "lr": opt.param_groups[0]["lr"], "seconds": time.time() - t0, "frames": n_img}
         if mon_loader is not None:
             row["test_loss"] = _eval_loss(net, mon_loader, criterion, tc, priors, device)
         history.append(row)
@@ -211,11 +215,11 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
                       "epoch": epoch + 1, "history": history, "torch_generator": gen.get_state(),
                       "torch_rng": torch.get_rng_state(), "elapsed_s": time.time() - t_start,
                       "aug_rng": aug_rng.bit_generator.state if aug_rng is not None else None, **meta}, ckpt_path)
-        last = epoch + 1 == tc.epochs or (tc.max_minutes > 0 and (time.time() - t_start) / 60 > tc.max_minutes)
-        _write_curves(history, run_dir, png=last or (epoch + 1) % plot_every == 0)
+        out_of_time = out_of_time or (tc.max_minutes > 0 and (time.time() - t_start) / 60 > tc.max_minutes)
+        _write_curves(history, run_dir, png=out_of_time or epoch + 1 == tc.epochs or (epoch + 1) % plot_every == 0)
         log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
-        if tc.max_minutes > 0 and (time.time() - t_start) / 60 > tc.max_minutes:
-            log(f"stopping after epoch {epoch + 1}: time limit {tc.max_minutes} min reached")
+        if out_of_time:
+            log(f"stopping in epoch {epoch + 1} after {n_img} of its {len(ds)} frames: time limit {tc.max_minutes} min")
             break
     # the run is complete (all epochs, or the time limit): what a pipeline waits for
     done = {**meta, "epochs_done": len(history), "minutes": (time.time() - t_start) / 60,
@@ -242,7 +246,8 @@ def main(argv=None):
     ap.add_argument("--source", choices=SOURCES)
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-rot-deg", type=float, help="augmentation: largest rotation, degrees")
-    ap.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
+    ap.add_argument("--max-minutes", type=float,
+                    help="wall-time budget: stop at the step that passes it (the lr decay follows it)")
     ap.add_argument("--max-train-frames", type=int, default=0, help="subsample the training set (0 = all)")
     ap.add_argument("--vgg-weights", help="ImageNet VGG16 state dict (torchvision or ssd.pytorch layout)")
     ap.add_argument("--seed", type=int, default=0)
