@@ -3,10 +3,12 @@
 Temporal sampling (issue 3): the scene is rendered at least every ``max_dt_us`` and more
 often where the camera moves fast enough that some pixel's log intensity changes by more
 than ``max_log_change`` x the smallest contrast threshold between renders (ESIM's adaptive
-sampling, Rebecq et al. 2018).  LED switching instants get frames of their own, composited
-from the neighbouring render's LED mask (``sim.envs.compose``) instead of re-rendering: the
-background is interpolated in log intensity exactly as the emulator interpolates between
-samples, and the LED pixels switch at the exact instant, so blink edges are exact.
+sampling, Rebecq et al. 2018).  LED switching instants get samples of their own, composited
+from the neighbouring render's LED mask instead of re-rendering: the background is interpolated
+in log intensity exactly as the emulator interpolates between samples, and the LED pixels switch
+at the exact instant, so blink edges are exact.  Only the LED pixels leave the straight line
+between two renders, so only they are fed at those instants (``DVSEmulator.feed_log_sparse``;
+``SamplingParams.sparse_leds=False`` feeds whole composited frames instead).
 """
 from __future__ import annotations
 
@@ -173,12 +175,13 @@ class _Recorder:
             self.interval(tm, M, tb, B, out)
             return
         t = time.perf_counter()
-        t_sub, near = [], []
+        t_sub, near = [], []  # sample times strictly inside (ta, tb), and the render whose LED mask each uses
         sw = self.switches
         for ts in sw[np.searchsorted(sw, ta, "right"):np.searchsorted(sw, tb - 1, "right")]:
-            # the old state up to the instant, the new one from it: an exact edge
-            t_sub += [tf for tf in (ts - 1, ts) if tf > max(ta, t_sub[-1] if t_sub else ta)]
-            near += [A if (ts - ta) * 2 < (tb - ta) else B] * (len(t_sub) - len(near))
+            for tf in (ts - 1, ts):  # the old state up to the instant, the new one from it: an exact edge
+                if tf > (t_sub[-1] if t_sub else ta):
+                    t_sub.append(tf)
+                    near.append(A if (ts - ta) * 2 < (tb - ta) else B)
         final = self.frame(B[0], B, self.rig.led_state(tb))
         frames, sparse = [], None
         # Only LED pixels leave the straight line from A to B between the renders.
