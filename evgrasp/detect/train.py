@@ -61,10 +61,10 @@ class TrainConfig:
 
 TRAIN_PRESETS = {
     "paper": TrainConfig(),
-    # One CPU core, about an hour on a few thousand frames: BatchNorm lets a larger lr work from scratch;
-    # rotations up to 30 degrees (with the flips) fit faster than full turns (91 vs 82 % image-wise top-1 after
-    # 12 minutes on the 20-object run; lr 0.01 with full turns was the other arm).
-    "cpu": TrainConfig(epochs=30, batch_size=16, lr=0.02, max_rot_deg=30.0),
+    # One CPU core, about an hour on a few thousand frames: BatchNorm lets a larger lr than the paper's work
+    # from scratch (0.02 diverged after 10 minutes at full rate); rotations up to 30 degrees (with the flips)
+    # fit faster than full turns.
+    "cpu": TrainConfig(epochs=30, batch_size=16, lr=0.01, max_rot_deg=30.0),
 }
 
 
