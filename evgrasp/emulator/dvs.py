@@ -195,7 +195,7 @@ class DVSEmulator:
                              f"log(eps)={math.log(p.eps):.4g}")
         j_path = np.exp(path) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else path
         t_all = np.append(t_sub, t_us)
-        r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
+        k_max, r_max = self._rates()
         if r_max > 0:
             shot_n = self._noise.poisson(r_max * len(idx) * np.diff(t_all, prepend=self._t_last_us) * 1e-6)
             shot_r = self._noise.random(4 * int(shot_n.sum()))
@@ -208,7 +208,7 @@ class DVSEmulator:
         flag_pad = np.zeros(-(-len(idx) // 8) * 8, np.uint8)
         ev_sub = advance_path(path, j_path, (t_all - self._t0_us).astype(np.float64), u0, j0, y0, ref, c_on, c_off,
                               drift, t_rel, hi, lo, flag_pad, flag_pad.view(np.uint64),
-                              float(self._t_last_us - self._t0_us), self._t0_us, TWO_PI * p.cutoff_hz * 1e-6,
+                              float(self._t_last_us - self._t0_us), self._t0_us, k_max,
                               p.i_ref, float(p.refractory_us), shot_r, shot_n.astype(np.int64), p.shot_rate_hz,
                               r_max, idx, self.width)
         # every pixel straight to t_us; the pixels idx then take the state of their own run
@@ -221,6 +221,11 @@ class DVSEmulator:
         full = full[mine[full["y"].astype(np.int64) * self.width + full["x"]] == 0]
         ev = np.concatenate([ev_sub, full])
         return ev[np.argsort(ev["t"], kind="stable")]
+
+    def _rates(self) -> tuple:
+        """(k_max: 2 pi cutoff_hz in rad/us, r_max: the darkest pixel's shot-noise rate in Hz)."""
+        p = self.params
+        return TWO_PI * p.cutoff_hz * 1e-6, p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)
 
     def _free_buffers(self) -> tuple:
         """(u, j) float32 input buffers not held as the state (two pairs, reused: no allocation per frame)."""
@@ -242,13 +247,12 @@ class DVSEmulator:
         t0 = float(self._t_last_us - self._t0_us)
         t1 = float(t_us - self._t0_us)
         dt = t1 - t0
-        k_max = TWO_PI * p.cutoff_hz * 1e-6
+        k_max, r_max = self._rates()
         if k_max > 0 and dt == 0:
             # a step through the low-pass: y is continuous, nothing fires until time passes
             self._u, self._j = u, j
             self._t_last_us = t_us
             return empty_events()
-        r_max = p.shot_rate_hz * math.sqrt(p.i_ref / p.eps)  # the darkest pixel's shot-noise rate
         if r_max > 0 and dt > 0:
             shot_r = self._noise.random(4 * self._noise.poisson(r_max * u.shape[0] * dt * 1e-6))
         else:
