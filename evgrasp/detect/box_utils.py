@@ -122,14 +122,14 @@ def grasps_to_targets(grasps: np.ndarray, width_px: int, height_px: int, num_bin
 
 
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float = 0.45, top_k: int = 200) -> torch.Tensor:
-    """Greedy non-maximum suppression. boxes (K, 4) point form, scores (K,) -> kept indices, best first."""
+    """Greedy non-maximum suppression. boxes (K, 4) point form, scores (K,) -> kept indices, best first.
+    One (K, K) overlap matrix, then the greedy pass over its rows (no tensor op per kept box)."""
     order = scores.argsort(descending=True)[:top_k]
+    over = (jaccard(boxes[order], boxes[order]) > iou_threshold).numpy()
+    gone = np.zeros(len(order), dtype=bool)
     keep = []
-    while order.numel() > 0:
-        i = order[0]
-        keep.append(int(i))
-        if order.numel() == 1:
-            break
-        iou = jaccard(boxes[i][None], boxes[order[1:]])[0]
-        order = order[1:][iou <= iou_threshold]
-    return torch.as_tensor(keep, dtype=torch.int64)
+    for i in range(len(order)):
+        if not gone[i]:
+            keep.append(i)
+            gone |= over[i]
+    return order[torch.as_tensor(keep, dtype=torch.int64)]
