@@ -154,8 +154,7 @@ class DVSEmulator:
                 f"log_frame must be log(I + eps) with I >= 0: finite and >= log(eps)={math.log(self.params.eps):.4g} "
                 f"(got min {np.min(flat)}, max {np.max(flat)})"
             )
-        p = self.params
-        if p.cutoff_hz > 0 or p.shot_rate_hz > 0:
+        if self._uses_intensity():
             np.exp(u, out=j)
         return self._advance(t_us, u, j)
 
@@ -193,7 +192,7 @@ class DVSEmulator:
         if copy_checked_log(flat, flat, np.float32(math.log(p.eps) - 1e-6)):
             raise ValueError(f"log_sub and log_frame must be log(I + eps) with I >= 0: finite and >= "
                              f"log(eps)={math.log(p.eps):.4g}")
-        j_path = np.exp(path) if (p.cutoff_hz > 0 or p.shot_rate_hz > 0) else path
+        j_path = np.exp(path) if self._uses_intensity() else path
         t_all = np.append(t_sub, t_us)
         k_max, r_max = self._rates()
         if r_max > 0:
@@ -221,6 +220,10 @@ class DVSEmulator:
         full = full[mine[full["y"].astype(np.int64) * self.width + full["x"]] == 0]
         ev = np.concatenate([ev_sub, full])
         return ev[np.argsort(ev["t"], kind="stable")]
+
+    def _uses_intensity(self) -> bool:
+        """Whether the model reads I + eps itself (the low-pass cutoff and shot noise scale with it)."""
+        return self.params.cutoff_hz > 0 or self.params.shot_rate_hz > 0
 
     def _rates(self) -> tuple:
         """(k_max: 2 pi cutoff_hz in rad/us, r_max: the darkest pixel's shot-noise rate in Hz)."""
