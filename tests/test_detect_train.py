@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from evgrasp import metrics
-from evgrasp.detect.data import (GraspFrames, augment, positive_corners, read_frames, read_info, read_positives,
-                                 split_indices)
+from evgrasp.detect.data import (GraspFrames, augment, complete_mask, positive_corners, read_frames, read_info,
+                                 read_positives, split_indices)
 from evgrasp.detect.evaluate import evaluate
 from evgrasp.detect.infer import GraspDetector, load_checkpoint
 from evgrasp.detect.model import CPU
@@ -62,6 +62,29 @@ def test_positive_corners_takes_good_multi_and_single():
     assert p.shape == (1, 4, 2) and np.allclose(p[0], rect)
     p2 = positive_corners(rect + 5, multi, np.array([True, True, False]))
     assert p2.shape == (3, 4, 2) and np.allclose(p2[2], rect + 5)
+
+
+def test_complete_mask_drops_frames_that_lost_a_grasp(tiny_dataset, tmp_path):
+    import shutil
+
+    import h5py
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, ds)
+    obj = read_info(ds).object_id
+    with h5py.File(ds / "dataset.h5", "r+") as f:
+        g = f["grasps/tracked"]
+        good, multi = g["good"][()], g["multi"][()]
+        good[1] = np.nan  # frame 1 lost its single grasp
+        multi[2, np.flatnonzero(g["multi_good"][2])[0]] = np.nan  # frame 2 lost one good multi-grasp
+        multi[3, np.flatnonzero(~g["multi_good"][3])[0]] = np.nan  # frame 3 lost only a bad one: still complete
+        good[4] = np.nan
+        multi[4] = np.nan  # frame 4 has no label at all
+        g["good"][...], g["multi"][...] = good, multi
+    expect = np.ones(len(obj), bool)
+    expect[[1, 2, 4]] = False
+    assert complete_mask(ds, np.arange(len(obj)), "tracked").tolist() == expect.tolist()
+    assert complete_mask(ds, [4, 3, 1], "tracked").tolist() == [False, True, False]
+    assert complete_mask(ds, np.arange(len(obj)), "gt").all()
 
 
 def test_augment_moves_grasps_with_the_frame():

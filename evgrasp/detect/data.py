@@ -20,7 +20,7 @@ from evgrasp.markers import corners_to_grasp
 from .box_utils import grasps_to_targets
 
 __all__ = ["SPLITS", "SOURCES", "DatasetInfo", "read_info", "split_indices", "positive_corners",
-           "read_positives", "read_frames", "augment", "frame_to_tensor", "GraspFrames", "collate"]
+           "read_positives", "complete_mask", "read_frames", "augment", "frame_to_tensor", "GraspFrames", "collate"]
 
 SPLITS = ("image_wise", "object_wise")
 SOURCES = ("tracked", "gt")
@@ -94,6 +94,20 @@ def read_positives(dataset_dir, indices, source: str = "tracked") -> list:
         g = f[f"grasps/{source}"]
         good, multi, mg = g["good"][()], g["multi"][()], g["multi_good"][()]
     return [positive_corners(good[i], multi[i], mg[i]) for i in idx]
+
+
+def complete_mask(dataset_dir, indices, source: str = "tracked") -> np.ndarray:
+    """(K,) bool: frames ``indices`` whose ``source`` labels hold all of their object's good grasps.
+
+    An object's grasp count is the most good grasps any of its frames holds; a tracked frame holds fewer
+    where the tracker lost an LED, and training on it would teach that the missing grasps are "no grasp".
+    """
+    info = read_info(dataset_dir)
+    n = np.array([len(c) for c in read_positives(dataset_dir, np.arange(info.n_frames), source)])
+    full = np.zeros(int(info.object_id.max()) + 1 if info.n_frames else 0, np.int64)
+    np.maximum.at(full, info.object_id, n)
+    idx = np.asarray(indices, dtype=np.int64)
+    return (n[idx] == full[info.object_id[idx]]) & (n[idx] > 0)
 
 
 def read_frames(dataset_dir, indices) -> np.ndarray:

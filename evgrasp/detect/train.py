@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .box_utils import match
-from .data import SOURCES, SPLITS, GraspFrames, collate, split_indices
+from .data import SOURCES, SPLITS, GraspFrames, collate, complete_mask, split_indices
 from .loss import MultiBoxLoss
 from .model import PRESETS, DetectorConfig, build_detector
 
@@ -41,6 +41,7 @@ class TrainConfig:
     augment: bool = True  # flips, rotations, shifts (grasps move with the frame)
     max_rot_deg: float = 180.0
     source: str = "tracked"  # annotations to learn from: "tracked" (the pipeline's) or "gt"
+    complete_only: bool = False  # learn only from frames whose labels hold all of their object's grasps
     match_threshold: float = 0.5  # SSD default-box matching Jaccard
     neg_pos_ratio: float = 3.0
     alpha: float = 1.0
@@ -141,6 +142,11 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_idx, test_idx = split_indices(dataset_dir, split, fold)
+    if tc.complete_only:
+        train_idx = train_idx[complete_mask(dataset_dir, train_idx, tc.source)]
+        if len(train_idx) == 0:
+            raise ValueError(f"no training frame of {dataset_dir} holds all of its object's {tc.source} grasps; "
+                             "drop --complete-only")
     if max_train_frames:
         train_idx = np.sort(rng.choice(train_idx, min(max_train_frames, len(train_idx)), replace=False))
     # channels_last: about 20 % faster convolutions on the CPU (oneDNN), same numbers.
@@ -244,6 +250,8 @@ def main(argv=None):
     ap.add_argument("--batch-size", type=int)
     ap.add_argument("--lr", type=float)
     ap.add_argument("--source", choices=SOURCES)
+    ap.add_argument("--complete-only", action="store_true",
+                    help="learn only from frames whose labels hold all of their object's grasps")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-rot-deg", type=float, help="augmentation: largest rotation, degrees")
     ap.add_argument("--max-minutes", type=float,
@@ -263,6 +271,8 @@ def main(argv=None):
                                   max_minutes=a.max_minutes, max_rot_deg=a.max_rot_deg).items() if v is not None}
     if a.no_augment:
         over["augment"] = False
+    if a.complete_only:
+        over["complete_only"] = True
     tc = dataclasses.replace(tc, **over)
     train(a.dataset, a.out, PRESETS[a.config], tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
           a.max_train_frames, progress=not a.no_progress, log=_log, device=a.device)
