@@ -130,6 +130,27 @@ def test_tiny_training_overfits(overfit_run, tiny_dataset):
     assert ok.all()
 
 
+def test_bf16_inference_finds_the_same_grasps(overfit_run, tiny_dataset):
+    run, _ = overfit_run
+    tr, _ = split_indices(tiny_dataset, "object_wise", 0)
+    frames, gts = read_frames(tiny_dataset, tr), read_positives(tiny_dataset, tr, "gt")
+    fp32 = GraspDetector.from_checkpoint(run)
+    assert not fp32.bf16  # trained in fp32: runs in fp32
+    bf16 = GraspDetector.from_checkpoint(run, bf16=True).predict_batch(frames)
+    assert metrics.top1_correct([d.corners for d in bf16], gts).all()
+    for a, b in zip(bf16, fp32.predict_batch(frames)):  # bfloat16 keeps 8 mantissa bits: the same grasp to ~1 px
+        assert np.abs(a.grasps[0, :4] - b.grasps[0, :4]).max() < 2.0
+
+
+def test_bf16_training_is_recorded_in_the_checkpoint(tiny_dataset, tmp_path):
+    torch.set_num_threads(1)
+    tc = TrainConfig(epochs=3, batch_size=4, lr=0.01, augment=False, source="gt", bf16=True)
+    hist = train(tiny_dataset, tmp_path, TINY, tc, split="object_wise", fold=0, seed=0, progress=False,
+                 log=lambda s: None, plot_every=10**9)
+    assert all(np.isfinite(h["loss"]) for h in hist)
+    assert GraspDetector.from_checkpoint(tmp_path).bf16  # inference runs the way the network was trained
+
+
 def test_predict_output_is_sorted_rotated_boxes(overfit_run, tiny_dataset):
     run, _ = overfit_run
     det = GraspDetector.from_checkpoint(run / "last.pt")

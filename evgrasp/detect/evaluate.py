@@ -23,7 +23,7 @@ import torch
 from evgrasp import metrics
 
 from .data import SOURCES, SPLITS, read_frames, read_info, read_positives, split_indices
-from .infer import SCORES, GraspDetector, load_checkpoint
+from .infer import SCORES, GraspDetector, load_checkpoint, trained_bf16
 
 __all__ = ["find_runs", "predict_frames", "evaluate_run", "evaluate", "plot_detections", "time_inference"]
 
@@ -56,7 +56,7 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     """Per-lighting Table I/II accuracies against both annotation sources, for one run.
     score: how detections are ranked (``evgrasp.detect.infer.postprocess``)."""
     net, ck = load_checkpoint(ckpt_path)
-    det = GraspDetector(net, score=score)
+    det = GraspDetector(net, score=score, bf16=trained_bf16(ck))
     split = split or ck.get("split", "image_wise")
     fold = ck.get("fold", 0) if fold is None else fold
     info = read_info(dataset_dir)
@@ -64,7 +64,7 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     frames = read_frames(dataset_dir, idx)
     dets = predict_frames(det, frames)
     res = {"checkpoint": str(ckpt_path), "dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold,
-           "frames": "all" if all_frames else "test fold", "n_frames": int(len(idx)), "score": score,
+           "frames": "all" if all_frames else "test fold", "n_frames": int(len(idx)), "score": score, "bf16": det.bf16,
            "by_source": {}}
     for source in info.sources:
         gts = read_positives(dataset_dir, idx, source)
@@ -170,7 +170,7 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source="gt", all
             a = v["All"]["table1"]["accuracy"][0]
             lines.append(f"| {name} | {Path(ck).parent.name} | {s} | {v['All']['n_images']} | {100 * a:.1f} |")
         if timing:
-            r["inference"] = time_inference(GraspDetector(load_checkpoint(ck)[0]), frames)
+            r["inference"] = time_inference(GraspDetector.from_checkpoint(ck), frames)
         results["runs"].append(r)
         # Fig. 15: one frame per test object, several objects.
         gts = read_positives(dataset_dir, idx, source)

@@ -17,7 +17,8 @@ from .box_utils import decode, label_to_angle, nms, point_form
 from .data import frame_to_tensor
 from .model import DetectorConfig, GraspSSD, build_detector
 
-__all__ = ["SCORES", "Detections", "GraspDetector", "load_checkpoint", "postprocess", "fuse_batchnorm"]
+__all__ = ["SCORES", "Detections", "GraspDetector", "load_checkpoint", "trained_bf16", "postprocess",
+           "fuse_batchnorm"]
 
 
 @dataclass(frozen=True)
@@ -113,25 +114,36 @@ def load_checkpoint(path, map_location="cpu"):
     return net.eval(), ckpt
 
 
+def trained_bf16(ckpt: dict) -> bool:
+    """Whether the checkpoint's network was trained under bfloat16 autocast (then it runs that way too)."""
+    return bool(ckpt.get("train", {}).get("bf16", False))
+
+
 class GraspDetector:
     """Thin wrapper: a trained GraspSSD + post-processing.
 
     GraspDetector.from_checkpoint(path).predict(merged (H, W, 3) uint8) -> Detections, best first;
     predict(events, t0_us=..., t1_us=...) encodes the window with evgrasp.encode.merged first.
+    bf16: run the network under bfloat16 autocast (about 2x faster on CPUs with AMX or AVX512-BF16);
+    from_checkpoint takes the precision the network was trained with.
     """
 
     def __init__(self, net: GraspSSD, score_threshold: float = 0.05, nms_iou: float = 0.45,
-                 max_detections: int = 50, score: str = "grasp"):
+                 max_detections: int = 50, score: str = "grasp", bf16: bool = False):
         if score not in SCORES:
             raise ValueError(f"score must be one of {SCORES}, got {score!r}")
-        self.net = fuse_batchnorm(net) if net.config.batch_norm else net.eval()
+        # channels_last: oneDNN's fast convolution layout on the CPU (fp32 14.8 -> 10.2 ms per frame here)
+        net = fuse_batchnorm(net) if net.config.batch_norm else net.eval()
+        self.net = net.to(memory_format=torch.channels_last)
         self.config = net.config
         self.score_threshold, self.nms_iou, self.max_detections = score_threshold, nms_iou, max_detections
-        self.score = score
+        self.score, self.bf16 = score, bool(bf16)
 
     @classmethod
     def from_checkpoint(cls, path, **kw) -> "GraspDetector":
-        return cls(load_checkpoint(path)[0], **kw)
+        net, ckpt = load_checkpoint(path)
+        kw.setdefault("bf16", trained_bf16(ckpt))
+        return cls(net, **kw)
 
     def _as_frame(self, frame, t0_us, t1_us, width, height) -> np.ndarray:
         a = np.asarray(frame)
@@ -149,7 +161,10 @@ class GraspDetector:
         """(B, H, W, 3) uint8 merged frames -> list of Detections."""
         frames = np.asarray(frames)
         h, w = frames.shape[1:3]
-        loc, conf = self.net(frame_to_tensor(frames, self.config.input_hw))
+        x = frame_to_tensor(frames, self.config.input_hw).contiguous(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            loc, conf = self.net(x)
+        loc, conf = loc.float(), conf.float()
         return [postprocess(loc[i], conf[i], self.net.priors, self.config, w, h, self.score_threshold,
                             self.nms_iou, self.max_detections, score=self.score) for i in range(len(frames))]
 
@@ -189,7 +204,8 @@ def main(argv=None):
         cs.append(time.process_time() - c)
     ts, cs = np.array(ts) * 1e3, np.array(cs) * 1e3
     import os
-    print(f"{Path(a.checkpoint)}: input {det.config.input_hw}, width x{det.config.width_mult}, {a.threads} thread(s): "
+    print(f"{Path(a.checkpoint)}: input {det.config.input_hw}, width x{det.config.width_mult}, "
+          f"{'bf16' if det.bf16 else 'fp32'}, {a.threads} thread(s): "
           f"wall mean {ts.mean():.1f} ms, median {np.median(ts):.1f} ms, p90 {np.percentile(ts, 90):.1f} ms; "
           f"CPU time mean {cs.mean():.1f} ms, median {np.median(cs):.1f} ms per frame "
           f"(load average {os.getloadavg()[0]:.1f})")

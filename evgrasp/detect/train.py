@@ -2,6 +2,7 @@
 
     python -m evgrasp.detect.train DATASET_DIR --out RUN_DIR [--split image_wise|object_wise] [--fold 0]
         [--config cpu|paper] [--epochs E] [--batch-size B] [--lr LR] [--seed S] [--resume]
+        [--source tracked|gt] [--complete-only] [--bf16] [--width-mult W] [--max-minutes M]
 
 RUN_DIR gets last.pt (written every epoch, atomically), history.csv, loss.png, and finished.json when the
 run is complete (every epoch, or the --max-minutes limit).  Training frames are the
@@ -47,6 +48,7 @@ class TrainConfig:
     alpha: float = 1.0
     clip_grad_norm: float = 10.0  # 0 = off; guards the first steps of training from scratch
     max_minutes: float = 0.0  # > 0: stop at the step that passes this wall time; the lr decay follows it
+    bf16: bool = False  # bfloat16 autocast of the network (fp32 weights and loss): ~2x faster on AMX/AVX512-BF16 CPUs
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1:
@@ -202,7 +204,9 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
                 g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr, tf)
             loc_t, conf_t = match_batch(boxes, labels, priors, tc.match_threshold, detector.variances)
             x = x.to(device, memory_format=torch.channels_last)
-            loss, lc, lr_ = criterion(*net(x), loc_t.to(device), conf_t.to(device))
+            with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=tc.bf16):
+                loc_p, conf_p = net(x)
+            loss, lc, lr_ = criterion(loc_p.float(), conf_p.float(), loc_t.to(device), conf_t.to(device))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tc.clip_grad_norm > 0:
@@ -252,10 +256,12 @@ def main(argv=None):
     ap.add_argument("--source", choices=SOURCES)
     ap.add_argument("--complete-only", action="store_true",
                     help="learn only from frames whose labels hold all of their object's grasps")
+    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast (fast on CPUs with AMX or AVX512-BF16)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-rot-deg", type=float, help="augmentation: largest rotation, degrees")
     ap.add_argument("--max-minutes", type=float,
                     help="wall-time budget: stop at the step that passes it (the lr decay follows it)")
+    ap.add_argument("--width-mult", type=float, help="network width multiplier (cpu 0.25, paper 1.0)")
     ap.add_argument("--max-train-frames", type=int, default=0, help="subsample the training set (0 = all)")
     ap.add_argument("--vgg-weights", help="ImageNet VGG16 state dict (torchvision or ssd.pytorch layout)")
     ap.add_argument("--seed", type=int, default=0)
@@ -273,8 +279,11 @@ def main(argv=None):
         over["augment"] = False
     if a.complete_only:
         over["complete_only"] = True
+    if a.bf16:
+        over["bf16"] = True
     tc = dataclasses.replace(tc, **over)
-    train(a.dataset, a.out, PRESETS[a.config], tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
+    det = PRESETS[a.config] if a.width_mult is None else dataclasses.replace(PRESETS[a.config], width_mult=a.width_mult)
+    train(a.dataset, a.out, det, tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
           a.max_train_frames, progress=not a.no_progress, log=_log, device=a.device)
 
 
