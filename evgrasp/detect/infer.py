@@ -132,7 +132,7 @@ class GraspDetector:
                  max_detections: int = 50, score: str = "grasp", bf16: bool = False):
         if score not in SCORES:
             raise ValueError(f"score must be one of {SCORES}, got {score!r}")
-        # channels_last: oneDNN's fast convolution layout on the CPU (fp32 14.8 -> 10.2 ms per frame here)
+        # channels_last: oneDNN's fast convolution layout on the CPU (network alone: 14.8 -> 10.2 ms, fp32, 1 thread)
         net = fuse_batchnorm(net) if net.config.batch_norm else net.eval()
         self.net = net.to(memory_format=torch.channels_last)
         self.config = net.config
