@@ -13,7 +13,7 @@ from evgrasp.detect.evaluate import evaluate
 from evgrasp.detect.infer import GraspDetector, load_checkpoint
 from evgrasp.detect.model import CPU
 from evgrasp.detect.synthetic import SyntheticConfig, write_synthetic_dataset
-from evgrasp.detect.train import TrainConfig, main as train_main, train
+from evgrasp.detect.train import TrainConfig, cpu_has_bf16, main as train_main, train
 from evgrasp.markers import corners_to_grasp, grasp_to_corners
 
 TINY = dataclasses.replace(CPU, input_hw=(64, 96), width_mult=0.125)
@@ -89,16 +89,21 @@ def test_complete_mask_drops_frames_that_lost_a_grasp(tiny_dataset, tmp_path):
 
 def test_augment_moves_grasps_with_the_frame():
     # A filled rotated rectangle = the grasp itself: after augmentation it must still cover the
-    # transformed grasp (pixels inside lit, pixels well outside dark), for any flip / rotation / shift.
+    # transformed grasp (pixels inside lit, pixels well outside dark), for any flip / rotation / zoom / shift.
     import cv2
     frame = np.zeros((180, 240, 3), np.uint8)
     g = np.array([120.0, 90, 60, 24, 30])
     c = grasp_to_corners(g)
     cv2.fillPoly(frame, [np.round(c[[0, 1, 3, 2]]).astype(np.int32)], (255, 255, 255))
-    for seed in range(6):
-        out, c2 = augment(frame, c[None], np.random.default_rng(seed), max_shift=0.05)
+    zooms = []
+    for seed, max_scale in zip(range(12), [0.0] * 6 + [0.3] * 6):
+        out, c2 = augment(frame, c[None], np.random.default_rng(seed), max_shift=0.05, max_scale=max_scale)
         g2 = corners_to_grasp(c2[0])
-        assert g2[2:4] == pytest.approx(g[2:4], abs=1e-6)  # rigid: opening and plate length kept
+        zoom = g2[2] / g[2]
+        if max_scale == 0:
+            assert zoom == pytest.approx(1.0, abs=1e-9)  # rigid: opening and plate length kept
+        assert 1 / 1.3 <= zoom <= 1.3 and g2[3] == pytest.approx(zoom * g[3])  # a similarity: both sides alike
+        zooms.append(zoom)
         inner = grasp_to_corners(np.r_[g2[:2], g2[2] - 6, g2[3] - 6, g2[4]])
         outer = grasp_to_corners(np.r_[g2[:2], g2[2] + 8, g2[3] + 8, g2[4]])
         m_in, m_out = np.zeros((180, 240), np.uint8), np.zeros((180, 240), np.uint8)
@@ -106,6 +111,7 @@ def test_augment_moves_grasps_with_the_frame():
         cv2.fillPoly(m_out, [np.round(outer[[0, 1, 3, 2]]).astype(np.int32)], 1)
         assert out[..., 0][m_in > 0].min() > 100
         assert out[..., 0][m_out == 0].max() < 100
+    assert np.ptp(zooms[6:]) > 0.1  # max_scale does zoom
     assert np.array_equal(frame[0, 0], [0, 0, 0])  # input untouched
 
 
@@ -149,6 +155,17 @@ def test_bf16_training_is_recorded_in_the_checkpoint(tiny_dataset, tmp_path):
                  log=lambda s: None, plot_every=10**9)
     assert all(np.isfinite(h["loss"]) for h in hist)
     assert GraspDetector.from_checkpoint(tmp_path).bf16  # inference runs the way the network was trained
+
+
+def test_bf16_training_is_seeded(tiny_dataset, tmp_path):
+    """Same seed, same weights: bfloat16 autocast keeps training deterministic at a fixed thread count."""
+    torch.set_num_threads(1)
+    tc = TrainConfig(epochs=2, batch_size=4, lr=0.01, source="gt", bf16=True)
+    kw = dict(split="image_wise", fold=0, seed=5, progress=False, log=lambda s: None, plot_every=10**9)
+    train(tiny_dataset, tmp_path / "a", TINY, tc, **kw)
+    train(tiny_dataset, tmp_path / "b", TINY, tc, **kw)
+    a, b = (torch.load(tmp_path / r / "last.pt", weights_only=False)["model"] for r in "ab")
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_predict_output_is_sorted_rotated_boxes(overfit_run, tiny_dataset):
@@ -217,6 +234,11 @@ def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
     run, _ = overfit_run
     train_main([str(tiny_dataset), "--out", str(tmp_path / "runs" / "img"), "--epochs", "1", "--no-progress",
                 "--batch-size", "4", "--split", "image_wise"])
+    # the cpu preset trains in bfloat16 exactly where the CPU has it natively; --fp32 and --bf16 choose
+    run_json = json.loads((tmp_path / "runs" / "img" / "run.json").read_text())
+    assert run_json["train"]["bf16"] == cpu_has_bf16()
+    with pytest.raises(SystemExit):
+        train_main([str(tiny_dataset), "--out", str(tmp_path / "x"), "--bf16", "--fp32"])
     import shutil
     shutil.copytree(run, tmp_path / "runs" / "obj")
     res = evaluate(tmp_path / "runs", tiny_dataset, tmp_path / "eval", source="gt")

@@ -127,8 +127,11 @@ def read_frames(dataset_dir, indices) -> np.ndarray:
 
 
 def augment(frame: np.ndarray, corners: np.ndarray, rng: np.random.Generator, max_rot_deg: float = 180.0,
-            max_shift: float = 0.1, flip: bool = True):
-    """Random flips, rotation about the centre and shift; the grasps move with the image.
+            max_shift: float = 0.1, flip: bool = True, max_scale: float = 0.0):
+    """Random flips, rotation about the centre, zoom and shift; the grasps move with the image.
+
+    max_scale: zoom by a factor drawn log-uniformly in [1 / (1 + max_scale), 1 + max_scale] (0 = off: objects
+    and grasps keep their pixel size, and the random stream is the same as without it).
 
     frame (H, W, 3) uint8, corners (G, 4, 2) pixels -> (frame', corners') with grasps whose centre left
     the image dropped.  Pure: inputs are not modified.
@@ -140,7 +143,8 @@ def augment(frame: np.ndarray, corners: np.ndarray, rng: np.random.Generator, ma
     if flip and rng.random() < 0.5:
         a = np.array([[1, 0, 0], [0, -1, h - 1], [0, 0, 1.0]]) @ a
     ang = rng.uniform(-max_rot_deg, max_rot_deg)
-    r = np.vstack([cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), ang, 1.0), [0, 0, 1]])
+    zoom = float(np.exp(rng.uniform(-1, 1) * np.log1p(max_scale))) if max_scale > 0 else 1.0
+    r = np.vstack([cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), ang, zoom), [0, 0, 1]])
     t = np.array([[1, 0, rng.uniform(-max_shift, max_shift) * w], [0, 1, rng.uniform(-max_shift, max_shift) * h],
                   [0, 0, 1.0]])
     a = t @ r @ a
@@ -171,11 +175,12 @@ class GraspFrames(torch.utils.data.Dataset):
     """
 
     def __init__(self, dataset_dir, indices, input_hw, num_bins: int = 19, source: str = "tracked",
-                 rng: np.random.Generator | None = None, max_rot_deg: float = 180.0):
+                 rng: np.random.Generator | None = None, max_rot_deg: float = 180.0, max_scale: float = 0.0):
         self.indices = np.asarray(indices, dtype=np.int64)
         self.frames = read_frames(dataset_dir, self.indices)
         self.corners = read_positives(dataset_dir, self.indices, source)
-        self.input_hw, self.num_bins, self.rng, self.max_rot_deg = tuple(input_hw), num_bins, rng, max_rot_deg
+        self.input_hw, self.num_bins, self.rng = tuple(input_hw), num_bins, rng
+        self.max_rot_deg, self.max_scale = max_rot_deg, max_scale
 
     def __len__(self):
         return len(self.indices)
@@ -183,7 +188,7 @@ class GraspFrames(torch.utils.data.Dataset):
     def __getitem__(self, i):
         frame, corners = self.frames[i], self.corners[i]
         if self.rng is not None:
-            frame, corners = augment(frame, corners, self.rng, self.max_rot_deg)
+            frame, corners = augment(frame, corners, self.rng, self.max_rot_deg, max_scale=self.max_scale)
         h, w = frame.shape[:2]
         boxes, labels = grasps_to_targets(corners_to_grasp(corners).reshape(-1, 5), w, h, self.num_bins)
         return frame_to_tensor(frame, self.input_hw)[0], torch.from_numpy(boxes), torch.from_numpy(labels)

@@ -2,7 +2,8 @@
 
     python -m evgrasp.detect.train DATASET_DIR --out RUN_DIR [--split image_wise|object_wise] [--fold 0]
         [--config cpu|paper] [--epochs E] [--batch-size B] [--lr LR] [--seed S] [--resume]
-        [--source tracked|gt] [--complete-only] [--bf16] [--width-mult W] [--max-minutes M]
+        [--source tracked|gt] [--complete-only] [--bf16 | --fp32] [--width-mult W] [--max-scale S]
+        [--max-minutes M]
 
 RUN_DIR gets last.pt (written every epoch, atomically), history.csv, loss.png, and finished.json when the
 run is complete (every epoch, or the --max-minutes limit).  Training frames are the
@@ -27,7 +28,13 @@ from .data import SOURCES, SPLITS, GraspFrames, collate, complete_mask, split_in
 from .loss import MultiBoxLoss
 from .model import PRESETS, DetectorConfig, build_detector
 
-__all__ = ["TrainConfig", "TRAIN_PRESETS", "train", "match_batch"]
+__all__ = ["TrainConfig", "TRAIN_PRESETS", "train", "match_batch", "cpu_has_bf16"]
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU runs bfloat16 natively (AMX or AVX512-BF16); elsewhere torch emulates it, slower than fp32."""
+    caps = torch.cpu.get_capabilities()
+    return bool(caps.get("amx_bf16") or caps.get("avx512_bf16"))
 
 
 @dataclass(frozen=True)
@@ -41,6 +48,7 @@ class TrainConfig:
     warmup_epochs: int = 1  # linear warm-up, then cosine decay to 1% of lr
     augment: bool = True  # flips, rotations, shifts (grasps move with the frame)
     max_rot_deg: float = 180.0
+    max_scale: float = 0.0  # zoom in [1 / (1 + s), 1 + s] (0 = off)
     source: str = "tracked"  # annotations to learn from: "tracked" (the pipeline's) or "gt"
     complete_only: bool = False  # learn only from frames whose labels hold all of their object's grasps
     match_threshold: float = 0.5  # SSD default-box matching Jaccard
@@ -56,6 +64,8 @@ class TrainConfig:
         if self.lr <= 0 or self.weight_decay < 0 or not 0 <= self.momentum < 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, 0 <= momentum < 1; got {self.lr}, "
                              f"{self.weight_decay}, {self.momentum}")
+        if self.max_scale < 0 or self.max_rot_deg < 0:
+            raise ValueError(f"max_scale and max_rot_deg must be >= 0, got {self.max_scale}, {self.max_rot_deg}")
         if self.source not in SOURCES:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if not 0 < self.match_threshold < 1:
@@ -64,10 +74,10 @@ class TrainConfig:
 
 TRAIN_PRESETS = {
     "paper": TrainConfig(),
-    # One CPU core, about an hour on a few thousand frames: BatchNorm lets a larger lr than the paper's work
-    # from scratch (0.02 diverged after 10 minutes at full rate); rotations up to 30 degrees (with the flips)
-    # fit faster than full turns.
-    "cpu": TrainConfig(epochs=30, batch_size=16, lr=0.01, max_rot_deg=30.0),
+    # About an hour on the CPU: BatchNorm lets a larger lr than the paper's work from scratch (0.02 diverged
+    # after 10 minutes at full rate); rotations up to 30 degrees (with the flips) fit faster than full turns;
+    # bfloat16 where the CPU has it natively (2.1x the steps per hour on AMX).
+    "cpu": TrainConfig(epochs=30, batch_size=16, lr=0.01, max_rot_deg=30.0, bf16=cpu_has_bf16()),
 }
 
 
@@ -158,7 +168,7 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
     opt = torch.optim.SGD(net.parameters(), lr=tc.lr, momentum=tc.momentum, weight_decay=tc.weight_decay)
     aug_rng = np.random.default_rng(rng.integers(2**63)) if tc.augment else None
     ds = GraspFrames(dataset_dir, train_idx, detector.input_hw, detector.num_angle_bins, tc.source, aug_rng,
-                     tc.max_rot_deg)
+                     tc.max_rot_deg, tc.max_scale)
     mon_idx = test_idx if len(test_idx) <= 256 else np.sort(rng.choice(test_idx, 256, replace=False))
     mon = GraspFrames(dataset_dir, mon_idx, detector.input_hw, detector.num_angle_bins, tc.source) \
         if len(mon_idx) else None
@@ -256,9 +266,13 @@ def main(argv=None):
     ap.add_argument("--source", choices=SOURCES)
     ap.add_argument("--complete-only", action="store_true",
                     help="learn only from frames whose labels hold all of their object's grasps")
-    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast (fast on CPUs with AMX or AVX512-BF16)")
+    prec = ap.add_mutually_exclusive_group()
+    prec.add_argument("--bf16", action="store_true", help="bfloat16 autocast (fast on CPUs with AMX or AVX512-BF16; "
+                      "the cpu preset's default where the CPU has it)")
+    prec.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--max-rot-deg", type=float, help="augmentation: largest rotation, degrees")
+    ap.add_argument("--max-scale", type=float, help="augmentation: zoom in [1 / (1 + S), 1 + S] (0 = off)")
     ap.add_argument("--max-minutes", type=float,
                     help="wall-time budget: stop at the step that passes it (the lr decay follows it)")
     ap.add_argument("--width-mult", type=float, help="network width multiplier (cpu 0.25, paper 1.0)")
@@ -274,13 +288,14 @@ def main(argv=None):
         torch.set_num_threads(a.threads)
     tc = TRAIN_PRESETS[a.config]
     over = {k: v for k, v in dict(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, source=a.source,
-                                  max_minutes=a.max_minutes, max_rot_deg=a.max_rot_deg).items() if v is not None}
+                                  max_minutes=a.max_minutes, max_rot_deg=a.max_rot_deg,
+                                  max_scale=a.max_scale).items() if v is not None}
     if a.no_augment:
         over["augment"] = False
     if a.complete_only:
         over["complete_only"] = True
-    if a.bf16:
-        over["bf16"] = True
+    if a.bf16 or a.fp32:
+        over["bf16"] = a.bf16
     tc = dataclasses.replace(tc, **over)
     det = PRESETS[a.config] if a.width_mult is None else dataclasses.replace(PRESETS[a.config], width_mult=a.width_mult)
     train(a.dataset, a.out, det, tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
