@@ -305,3 +305,23 @@ def test_postprocess_ranks_by_grasp_probability_or_by_class():
     assert c.scores[0] == pytest.approx(0.4) and c.grasps[0, 0] == pytest.approx(150.0) and c.labels[0] == 5
     with pytest.raises(ValueError, match="score"):
         postprocess(loc, conf, priors, cfg, 200, 100, score="objectness")
+
+
+def test_pixels_to_object_inverts_a_known_camera():
+    """Object-frame points -> world (yaw 30 deg, offset) -> pixels (a known homography); the fitted homography
+    and pixels_to_object bring them back."""
+    from evgrasp.detect.antipodal import pixels_to_object, table_homography
+    rng = np.random.default_rng(0)
+    obj_xy = rng.uniform(-0.05, 0.05, (6, 4, 2))
+    yaw, t = np.radians(30), np.array([0.01, -0.02])
+    r = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    world = obj_xy @ r.T + t
+    h = np.array([[900.0, 40, 120], [-30, 880, 90], [0.5, -0.3, 1]])
+    ph = np.c_[world.reshape(-1, 2), np.ones(24)] @ h.T
+    px = (ph[:, :2] / ph[:, 2:]).reshape(6, 4, 2)
+    pose = np.r_[t, 0.0, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]  # MuJoCo free joint: x y z qw qx qy qz
+    px_nan = np.concatenate([px, np.full((2, 4, 2), np.nan)])  # NaN-padded rows are skipped
+    fit = table_homography(px_nan, np.concatenate([world, np.zeros((2, 4, 2))]))
+    np.testing.assert_allclose(pixels_to_object(px[0], fit, pose), obj_xy[0], atol=1e-9)
+    with pytest.raises(ValueError):
+        table_homography(px[:0], world[:0])

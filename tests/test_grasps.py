@@ -6,7 +6,7 @@ import pytest
 import shapely.geometry as sg
 import trimesh
 
-from evgrasp.markers import corners_to_grasp
+from evgrasp.markers import corners_to_grasp, grasp_to_corners
 from sim.envs.grasps import BAD_REASONS, GraspParams, Grasps, corners_in_world, grasp_candidates
 from sim.envs.objects import FAMILIES, OBJECT_NAMES, ObjectSpec, build_object
 
@@ -235,3 +235,18 @@ def test_bad_params_and_inputs():
     with pytest.raises(ValueError) as e:
         grasp_candidates(build_object("box_00"), 0)
     assert "Generator" in str(e.value)
+
+
+def test_is_antipodal_on_a_cube():
+    """Across the middle of a 50 mm cube along a face normal: good; along the diagonal (contact normals 45 deg
+    off the line, outside the friction cone) or beside the cube: not."""
+    from sim.envs.grasps import is_antipodal
+    obj = _cube(0.05)
+
+    def rect(cx, cy, theta_deg, opening=0.06, plate=0.02):
+        return grasp_to_corners(np.array([cx, cy, opening, plate, theta_deg]))
+
+    assert is_antipodal(obj, rect(0, 0, 0))
+    assert is_antipodal(obj, rect(0.005, -0.008, 90))
+    assert not is_antipodal(obj, rect(0, 0, 45))
+    assert not is_antipodal(obj, rect(0.2, 0.2, 0))

@@ -28,7 +28,7 @@ import trimesh
 
 from .objects import ObjectSpec
 
-__all__ = ["GraspParams", "Grasps", "grasp_candidates", "evaluate_lines", "corners_in_world", "BAD_REASONS"]
+__all__ = ["GraspParams", "Grasps", "grasp_candidates", "evaluate_lines", "is_antipodal", "corners_in_world", "BAD_REASONS"]
 
 BAD_REASONS = ("too_wide", "off_object", "unstable_axis")
 
@@ -225,6 +225,23 @@ def evaluate_lines(obj: ObjectSpec, centres_xy, theta_rad, z_contact, params: Gr
         "z_lo": np.where(hit, zl[umin.argmin(0), cols], np.nan),
         "z_hi": np.where(hit, zl[umax.argmax(0), cols], np.nan),
     }
+
+
+def is_antipodal(obj: ObjectSpec, corners_xy, params: GraspParams = GraspParams(), z_step_m: float = 0.002) -> bool:
+    """Whether a grasp rectangle (4, 2) metres, object frame, LED order, is good by the labeller's criterion.
+
+    The closing line runs through the rectangle's centre from LED1 towards LED3; it is good when, at some
+    contact height on a ``z_step_m`` grid up to the object's top, the plates close with an opening in range
+    and both contact normals inside the friction cone (the test that labels the good candidates).
+    """
+    c = np.asarray(corners_xy, dtype=np.float64).reshape(4, 2)
+    d = c[2] - c[0]
+    zs = np.arange(params.min_height_m, float(obj.mesh.bounds[1, 2]), z_step_m)
+    if len(zs) == 0 or not np.any(d):
+        return False
+    ev = evaluate_lines(obj, np.repeat(c.mean(0)[None], len(zs), 0), np.full(len(zs), np.arctan2(d[1], d[0])),
+                        zs, params)
+    return bool(_classify(ev, params)[1].any())
 
 
 # ---------------------------------------------------------------- rectangles
