@@ -53,7 +53,8 @@ def antipodal_accuracy(run, dataset_dir, episodes_dir, split=None, fold=None, ev
     from sim.envs.objects import get_object
 
     net, ck = load_checkpoint(run)
-    split, fold = split or ck.get("split", "image_wise"), ck.get("fold", 0) if fold is None else fold
+    split = split or ck.get("split", "image_wise")
+    fold = ck.get("fold", 0) if fold is None else fold
     det = GraspDetector(net, bf16=trained_bf16(ck))
     info = read_info(dataset_dir)
     _, test = split_indices(dataset_dir, split, fold)
