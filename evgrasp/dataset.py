@@ -39,7 +39,7 @@ from evgrasp.annotate import (
     parallelogram_to_rectangle, propagation_std, register_points, smooth_tracks,
 )
 from evgrasp.encode import EncodeParams, LIFParams, merged_windows, window_starts
-from evgrasp.io import EpisodeFile
+from evgrasp.io import EpisodeFile, file_sha256
 from evgrasp.tracking.filters import TrackerParams, run_tracker
 from evgrasp.tracking.sync import SyncParams, aligned_windows, pick_boundaries, step_offset_us
 
@@ -382,14 +382,18 @@ def _write_cache(path: Path, res: dict, params_json: str, seed: int, source: Pat
         f.attrs["params"] = params_json
         f.attrs["seed"] = int(seed)
         f.attrs["source"] = str(source)
+        f.attrs["source_sha256"] = file_sha256(source)
         f.attrs["complete"] = True
     os.replace(tmp, path)
 
 
-def _cache_matches(path: Path, params_json: str, seed: int) -> bool:
+def _cache_matches(path: Path, params_json: str, seed: int, source_sha256: str) -> bool:
+    """A complete cache of the same parameters, seed and episode bytes (caches from before the episode checksum
+    was recorded are taken on parameters and seed)."""
     try:
         with h5py.File(path, "r") as f:
-            return bool(f.attrs.get("complete")) and f.attrs["params"] == params_json and int(f.attrs["seed"]) == seed
+            return (bool(f.attrs.get("complete")) and f.attrs["params"] == params_json and int(f.attrs["seed"]) == seed
+                    and f.attrs.get("source_sha256", source_sha256) == source_sha256)
     except (OSError, KeyError):
         return False
 
@@ -426,7 +430,7 @@ def build(episodes_dir, out_dir, params: DatasetParams = DatasetParams(), seed: 
     todo = []
     for p in files:
         c = _cache_path(out, p)
-        if c.exists() and _cache_matches(c, pj, seed):
+        if c.exists() and _cache_matches(c, pj, seed, file_sha256(p)):
             continue
         if c.exists() and not overwrite:
             try:
@@ -435,7 +439,8 @@ def build(episodes_dir, out_dir, params: DatasetParams = DatasetParams(), seed: 
             except OSError:
                 stale = False
             if stale:
-                raise ValueError(f"{c} was built with other parameters or seed; pass overwrite=True (--overwrite)")
+                raise ValueError(f"{c} was built with other parameters, seed or episode file; pass overwrite=True "
+                                 "(--overwrite)")
         todo.append(p)
     for p in tqdm(todo, desc="episodes", unit="ep", disable=not progress or not todo):
         res = process_episode(p, params, seed)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import evgrasp
-from evgrasp.io import episode_path, is_complete
+from evgrasp.io import episode_path, file_sha256, is_complete
 
 __all__ = ["RunConfig", "Episode", "plan_episodes", "run_episode", "generate", "verify", "file_sha256"]
 
@@ -113,14 +113,6 @@ def run_episode(cfg: RunConfig, ep: Episode, out_dir, overwrite: bool = False, p
     return {**stats, **manifest_entry(cfg, ep, path)}
 
 
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def manifest_entry(cfg: RunConfig, ep: Episode, path) -> dict:
     from evgrasp.io import EpisodeFile
 
@@ -176,9 +168,14 @@ def generate(cfg: RunConfig, out_dir, *, overwrite: bool = False, workers: int =
     for ep in plan:
         p = episode_path(out, ep.episode_id)
         entry = manifest["episodes"].get(ep.episode_id)
-        done = (not overwrite and entry is not None and entry["config_hash"] == cfg.hash() and is_complete(p)
-                and os.path.getsize(p) == entry["bytes"] and file_sha256(p) == entry["sha256"])
-        if not done:
+        intact = (entry is not None and is_complete(p) and os.path.getsize(p) == entry["bytes"]
+                  and file_sha256(p) == entry["sha256"])
+        same = intact and (entry["config_hash"], entry.get("evgrasp_version")) == (cfg.hash(), evgrasp.__version__)
+        if intact and not same and not overwrite:  # a good episode of another configuration: never replaced silently
+            raise SystemExit(f"error: {p} was made by evgrasp {entry.get('evgrasp_version')} with configuration "
+                             f"{entry['config_hash']} (this run: {evgrasp.__version__}, {cfg.hash()}); choose "
+                             "another --out, or pass --overwrite to regenerate it")
+        if overwrite or not same:
             p.with_name(p.name + ".tmp").unlink(missing_ok=True)  # an interrupted write: redo it
             todo.append(ep)
     wall0 = time.perf_counter()

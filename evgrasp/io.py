@@ -7,6 +7,7 @@ file is complete, so a file named ``.h5`` is always whole.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 
 from evgrasp.events import EVENT_DTYPE, empty_events
 
-__all__ = ["LAYOUT_VERSION", "StepInfo", "EpisodeWriter", "EpisodeFile", "episode_path", "is_complete"]
+__all__ = ["LAYOUT_VERSION", "StepInfo", "EpisodeWriter", "EpisodeFile", "episode_path", "is_complete", "file_sha256"]
 
 LAYOUT_VERSION = 1
 _EVENT_CHUNK = 1 << 16  # events per HDF5 chunk
@@ -258,3 +259,12 @@ class EpisodeFile:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def file_sha256(path) -> str:
+    """SHA-256 of a file's bytes (the manifest's checksum; the dataset cache's record of its source)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -220,6 +220,20 @@ def test_resume_and_overwrite(built, monkeypatch):
     assert not list((out / "cache").glob("*.tmp")) and not (out / "dataset.h5.tmp").exists()
 
 
+def test_a_changed_episode_is_not_taken_from_the_cache(built, tmp_path):
+    """Episodes regenerated in place (other bytes, same name): the cache of the old file is refused."""
+    import shutil
+    root, eps, out, truth = built
+    eps2, out2 = tmp_path / "eps", tmp_path / "out"
+    shutil.copytree(eps, eps2)
+    shutil.copytree(out, out2)
+    build(eps2, out2, FAST, seed=0, progress=False)  # same bytes: taken from the cache
+    files = sorted(eps2.glob("*.h5"))
+    shutil.copyfile(files[0], files[1])  # another episode's bytes under episode 1's name
+    with pytest.raises(ValueError, match="episode file.*overwrite"):
+        build(eps2, out2, FAST, seed=0, progress=False)
+
+
 def test_overwrite_rebuilds(built, tmp_path):
     root, eps, out, truth = built
     import shutil

@@ -61,6 +61,26 @@ def test_rerun_skips_and_verify_finds_damage(reference, tmp_path):
     assert _bytes(out) == _bytes(reference) and not verify(out)["corrupted"]
 
 
+def test_episodes_of_another_version_are_kept_unless_overwrite(reference, tmp_path):
+    import shutil
+
+    import evgrasp
+
+    out = tmp_path / "old"
+    shutil.copytree(reference, out)
+    m = json.loads((out / "manifest.json").read_text())
+    first = sorted(m["episodes"])[0]
+    m["episodes"][first]["evgrasp_version"] = "0.0.0"
+    (out / "manifest.json").write_text(json.dumps(m))
+    assert evgrasp.__version__ != "0.0.0"
+    before = _bytes(out)
+    with pytest.raises(SystemExit, match="0.0.0.*--overwrite"):  # never replaced unless asked
+        generate(tiny(), out)
+    assert _bytes(out) == before
+    summary = generate(tiny(), out, overwrite=True)
+    assert summary["generated"] == 2 and _bytes(out) == _bytes(reference)
+
+
 def test_killed_worker_loses_and_duplicates_nothing(reference, tmp_path):
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "kill"
