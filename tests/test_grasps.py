@@ -7,7 +7,7 @@ import shapely.geometry as sg
 import trimesh
 
 from evgrasp.markers import corners_to_grasp, grasp_to_corners
-from sim.envs.grasps import BAD_REASONS, GraspParams, Grasps, corners_in_world, grasp_candidates
+from sim.envs.grasps import BAD_REASONS, N_GOOD, GraspParams, Grasps, corners_in_world, grasp_candidates
 from sim.envs.objects import FAMILIES, OBJECT_NAMES, ObjectSpec, build_object
 
 P = GraspParams()
@@ -120,6 +120,24 @@ def _check_against_reference(obj: ObjectSpec, g: Grasps, pos_tol=1e-3):
             tight_lo = _best_angle(lo_side, lo, 1, P.contact_tol_m)
             tight_hi = _best_angle(hi_side, hi, -1, P.contact_tol_m)
             assert max(tight_lo, tight_hi) > CONE, (obj.name, tight_lo, tight_hi)
+
+
+def test_long_bar_gets_every_default_good_grasp_spread_along_it():
+    """A 200 x 30 x 30 mm bar: only lines across its short axes fit the 85 mm gripper, so every good grasp opens
+    exactly 30 mm; there is room for N_GOOD spread ones (centres >= 6 mm or angles >= 12 deg apart) along it."""
+    m = trimesh.creation.box(extents=(0.2, 0.03, 0.03))
+    m.apply_translation([0, 0, 0.015])
+    bar = ObjectSpec(name="bar", family="user", mesh=m, mass_kg=0.1, inertia=np.eye(3) * 1e-4,
+                     com=np.array([0, 0, 0.015]))
+    g = grasp_candidates(bar, np.random.default_rng(3))
+    assert g.good.sum() == N_GOOD
+    np.testing.assert_allclose(g.opening_m[g.good], 0.03, atol=1e-9)
+    gr = corners_to_grasp(g.corners[g.good][..., :2])
+    for i in range(N_GOOD):
+        for j in range(i):
+            dth = abs((gr[i, 4] - gr[j, 4] + 90) % 180 - 90)
+            assert np.hypot(*(gr[i, :2] - gr[j, :2])) >= 0.006 - 1e-9 or dth >= 12.0 - 1e-9
+    assert np.ptp(gr[:, 0]) > 0.1  # spread along the bar, not bunched at one place
 
 
 def test_cube_good_grasps_open_exactly_its_side():

@@ -264,6 +264,8 @@ def test_no_mujoco_warnings(rig):
     (dict(periods_per_step=1), "periods_per_step"),
     (dict(led_lighting="dim"), "led_lighting"),
     (dict(motion_period_s=0.0), "motion_period_s"),
+    (dict(n_good_grasps=0), "n_good_grasps"),
+    (dict(n_bad_grasps=2.5), "n_bad_grasps"),
 ])
 def test_bad_config_one_line_error(kw, what):
     with pytest.raises(ValueError) as e:

@@ -28,10 +28,16 @@ import trimesh
 
 from .objects import ObjectSpec
 
-__all__ = ["GraspParams", "Grasps", "grasp_candidates", "evaluate_lines", "is_antipodal", "corners_in_world",
+__all__ = ["N_GOOD", "N_BAD", "GraspParams", "Grasps", "grasp_candidates", "evaluate_lines", "is_antipodal", "corners_in_world",
            "BAD_REASONS"]
 
 BAD_REASONS = ("too_wide", "off_object", "unstable_axis")
+
+# Grasps labelled per object.  The good ones are the multi-grasp ground truth (Section IV-B: "the ground truth
+# grasps of an object tend to be multifarious").  The spread rule of grasp_candidates caps compact objects
+# below 16 (8-16 good grasps over the 91 objects, 12.4 on average); elongated ones get 16 along their length.
+N_GOOD = 16
+N_BAD = 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -294,7 +300,7 @@ def _classify(ev, params):
 
 
 def grasp_candidates(obj: ObjectSpec, rng: np.random.Generator, params: GraspParams = GraspParams(),
-                     n_good: int = 6, n_bad: int = 6, batch: int = 32) -> Grasps:
+                     n_good: int = N_GOOD, n_bad: int = N_BAD, batch: int = 32) -> Grasps:
     """Up to n_good good and n_bad bad grasps of `obj` (Grasps, good ones first, best first).
 
     Good: antipodal sampling -- a surface point with a near-horizontal normal n sets the closing

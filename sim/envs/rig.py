@@ -32,7 +32,7 @@ import numba
 from evgrasp.camera import DAVIS240, R_MJCAM_FROM_CV, CameraModel, project
 from evgrasp.markers import DEFAULT_PERIODS_US, check_periods, led_on
 from sim.envs import motion
-from sim.envs.grasps import GraspParams, corners_in_world, grasp_candidates
+from sim.envs.grasps import N_BAD, N_GOOD, GraspParams, corners_in_world, grasp_candidates
 from sim.envs.objects import add_object, get_object, resolve_objects
 
 __all__ = ["RigConfig", "Step", "Layers", "GraspRig", "compose", "rgb_to_intensity", "widen_grasps",
@@ -86,6 +86,8 @@ class RigConfig:
     timestep_s: float = 0.001             # physics step
     ik_samples_per_period: int = 200
     grasp_params: GraspParams = GraspParams()
+    n_good_grasps: int = N_GOOD           # labelled good grasps (multi-grasp ground truth); spread rule may give fewer
+    n_bad_grasps: int = N_BAD
 
     def __post_init__(self):
         if not isinstance(self.camera, CameraModel):
@@ -116,6 +118,10 @@ class RigConfig:
             raise ValueError(f"timestep_s must be a whole number of microseconds <= 2 ms, got {self.timestep_s}")
         if not isinstance(self.grasp_params, GraspParams):
             raise ValueError("grasp_params must be a sim.envs.grasps.GraspParams")
+        for f in ("n_good_grasps", "n_bad_grasps"):
+            if int(getattr(self, f)) != getattr(self, f) or getattr(self, f) < 1:
+                raise ValueError(f"{f} must be an integer >= 1 (the rig shows one good and one bad grasp), "
+                                 f"got {getattr(self, f)}")
         if int(self.ik_samples_per_period) < 16:
             raise ValueError(f"ik_samples_per_period must be >= 16, got {self.ik_samples_per_period}")
 
@@ -240,7 +246,8 @@ class GraspRig:
         # so long, unbalanced objects (hammers) stay centred in the image.
         b = self.object.mesh.bounds
         self.pivot = self.object_pos0 + np.array([(b[0, 0] + b[1, 0]) / 2, (b[0, 1] + b[1, 1]) / 2, 0.0])
-        cand = grasp_candidates(self.object, rng_grasp, cfg.grasp_params)
+        cand = grasp_candidates(self.object, rng_grasp, cfg.grasp_params, int(cfg.n_good_grasps),
+                                int(cfg.n_bad_grasps))
         self.grasps_world = corners_in_world(widen_grasps(cand.corners, cfg.led_clearance_m), self.object_pos0)
         self.grasps_world[..., 2] = 0.0
         self.grasps_good = np.asarray(cand.good, dtype=bool)
