@@ -28,8 +28,8 @@ import trimesh
 
 from .objects import ObjectSpec
 
-__all__ = ["N_GOOD", "N_BAD", "GraspParams", "Grasps", "grasp_candidates", "evaluate_lines", "is_antipodal", "corners_in_world",
-           "BAD_REASONS"]
+__all__ = ["N_GOOD", "N_BAD", "GraspParams", "Grasps", "grasp_candidates", "evaluate_lines", "is_antipodal",
+           "corners_in_world", "BAD_REASONS"]
 
 BAD_REASONS = ("too_wide", "off_object", "unstable_axis")
 
