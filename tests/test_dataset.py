@@ -191,7 +191,11 @@ def test_splits_disjoint_covering_objects_apart(built):
     assert sp["seed"] == 0 and sp["image_wise"]["k"] == 3 and sp["object_wise"]["k"] == 3
     with h5py.File(out / "dataset.h5", "r") as f:
         objects = f["frames/object"][()]
+        names = [o.decode() if isinstance(o, bytes) else o for o in f["objects"][()]]
     _check_splits(sp, objects)
+    # object_wise names its held-out objects, those of its folds' frames
+    for fold, held in zip(sp["object_wise"]["folds"], sp["object_wise"]["objects"]):
+        assert held == sorted({names[o] for o in objects[fold]})
     rng = np.random.default_rng(0)
     objs = rng.integers(0, 11, 500)
     s1 = make_splits(objs, k=5, seed=3)
@@ -200,6 +204,9 @@ def test_splits_disjoint_covering_objects_apart(built):
     sizes = [len(x) for x in s1["image_wise"]["folds"]]
     assert max(sizes) - min(sizes) <= 1
     assert make_splits(np.array(["a", "b"] * 5), k=5, seed=0)["object_wise"]["k"] == 2
+    named = make_splits(objs, k=5, seed=3, object_names=[f"obj{i}" for i in range(11)])["object_wise"]
+    assert named["folds"] == s1["object_wise"]["folds"]  # names change the listing, not the folds
+    assert named["objects"] == [sorted(f"obj{o}" for o in g) for g in s1["object_wise"]["objects"]]
 
 
 def test_resume_and_overwrite(built, monkeypatch):
@@ -354,6 +361,14 @@ def test_positive_corners_hand_worked():
     p = positive_corners(np.full((4, 2), np.nan), multi, np.array([False, False, True]))  # no single good grasp
     assert p.shape == (1, 4, 2) and np.array_equal(p[0], D)
     assert positive_corners(np.full((4, 2), np.nan), multi, np.zeros(3, bool)).shape == (0, 4, 2)
+    # a label density: the first K good slots, counted whether or not the frame kept their corners
+    all_good = np.ones(3, bool)
+    p = positive_corners(A, multi, all_good, max_multi=2)  # slots B, C (C lost a corner), then A; D left out
+    assert p.shape == (2, 4, 2) and np.array_equal(p[0], B) and np.array_equal(p[1], A)
+    p = positive_corners(A, multi, np.array([False, True, True]), max_multi=1)  # C is the first good slot
+    assert p.shape == (1, 4, 2) and np.array_equal(p[0], A)
+    assert positive_corners(A, multi, all_good, max_multi=0).shape == (1, 4, 2)
+    assert positive_corners(A, multi, all_good, max_multi=3).shape == positive_corners(A, multi, all_good).shape
     # the detector's readers use this very definition
     from evgrasp.detect import data
     assert data.positive_corners is positive_corners

@@ -3,6 +3,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -10,7 +11,7 @@ import torch
 from evgrasp import metrics
 from evgrasp.detect.data import (GraspFrames, augment, complete_mask, frame_to_tensor, positive_corners, read_frames,
                                  read_info, read_positives, split_indices)
-from evgrasp.detect.evaluate import evaluate
+from evgrasp.detect.evaluate import HEADLINE_GOOD, evaluate
 from evgrasp.detect.infer import GraspDetector, load_checkpoint
 from evgrasp.detect.model import CPU, build_detector, load_vgg16_weights, register_backbone
 from evgrasp.detect.priors import default_boxes
@@ -50,7 +51,6 @@ def test_layout_reader(tiny_dataset):
     assert not set(info.object_id[tr]) & set(info.object_id[te])  # object-wise: no object on both sides
     with pytest.raises(ValueError):
         split_indices(tiny_dataset, "object_wise", 5)
-    import h5py
     frames = read_frames(tiny_dataset, [5, 2, 3, 2])
     with h5py.File(tiny_dataset / "dataset.h5", "r") as f:
         assert all(np.array_equal(frames[i], f["frames/merged"][j]) for i, j in enumerate([5, 2, 3, 2]))
@@ -69,7 +69,6 @@ def test_positive_corners_takes_good_multi_and_single():
 def test_complete_mask_drops_frames_that_lost_a_grasp(tiny_dataset, tmp_path):
     import shutil
 
-    import h5py
     ds = tmp_path / "ds"
     shutil.copytree(tiny_dataset, ds)
     obj = read_info(ds).object_id
@@ -313,9 +312,18 @@ def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
     dark = te[info.lighting[te] == 0]
     det = GraspDetector.from_checkpoint(run)
     dets = [det.predict(f) for f in read_frames(tiny_dataset, dark)]
-    gts = read_positives(tiny_dataset, dark, "gt")
-    exp = np.mean([metrics.is_correct(d.corners[0], g) for d, g in zip(dets, gts)])
-    assert r["by_source"]["gt"]["Dark"]["table1"]["accuracy"][0] == pytest.approx(exp)
+    # the headline at its label density (the first HEADLINE_GOOD good multi-grasp slots and the marked grasp),
+    # and the same detections against every label
+    with h5py.File(tiny_dataset / "dataset.h5", "r") as f:
+        good, multi, mg = (f[f"grasps/gt/{n}"][()][dark] for n in ("good", "multi", "multi_good"))
+    for key, limit in (("by_source", HEADLINE_GOOD), ("by_source_all_labels", mg.shape[1])):
+        gts = []
+        for g, m, flag in zip(good, multi, mg):
+            keep = [m[k] for k in np.flatnonzero(flag)[:limit] if np.isfinite(m[k]).all()]
+            gts.append(np.array(keep + ([g] if np.isfinite(g).all() else [])).reshape(-1, 4, 2))
+        exp = np.mean([metrics.is_correct(d.corners[0], g) for d, g in zip(dets, gts)])
+        assert r[key]["gt"]["Dark"]["table1"]["accuracy"][0] == pytest.approx(exp)
+    assert r["good_per_object"] == HEADLINE_GOOD and "gt, all labels" in md
     assert json.loads((tmp_path / "eval" / "results.json").read_text())["tables"]["Dark"]["object-wise"]
     # baselines on the same frames, and the detector's margin over the best of them
     src = r["by_source"]["gt"]

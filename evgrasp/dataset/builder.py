@@ -181,5 +181,5 @@ def _assemble(out: Path, caches: list[Path], params: DatasetParams, seed: int, p
     write_splits(out, make_splits(per_frame([objects.index(o) for o in objs], np.int32), params.k_folds, seed,
                                   t0_us=np.concatenate(t0s), t1_us=np.concatenate(t1s),
                                   period_us=per_frame(periods, np.int64),
-                                  families=per_frame([object_family(o) for o in objs], str)))
+                                  families=per_frame([object_family(o) for o in objs], str), object_names=objects))
     return final

@@ -29,14 +29,19 @@ _FRAME_FIELDS = (("t0_us", np.int64), ("t1_us", np.int64), ("episode", np.int32)
 _COPY_BLOCK = 256  # frames per copy: bounded memory, and the slab size of :meth:`DatasetFile.frames`
 
 
-def positive_corners(good, multi, multi_good) -> np.ndarray:
+def positive_corners(good, multi, multi_good, max_multi: int | None = None) -> np.ndarray:
     """The positive (good) grasps of one frame: (G', 4, 2) float64 = ``multi[multi_good]`` followed by the single
     ``good`` grasp, rows with a NaN corner dropped.
 
     good (4, 2), multi (G, 4, 2), multi_good (G,) bool: one frame's ``/grasps/<source>/...`` rows.  These are the
     detector's training targets and the evaluation's ground truth (Section VI-B).
+    max_multi: keep only the first ``max_multi`` good multi-grasp slots (the label density; the slots are the
+    object's grasps, best first, the same in every frame of it); None keeps them all.
     """
-    parts = [np.asarray(multi, np.float64)[np.asarray(multi_good, bool)].reshape(-1, 4, 2),
+    mg = np.asarray(multi_good, bool)
+    if max_multi is not None:
+        mg = mg & (np.cumsum(mg) <= int(max_multi))
+    parts = [np.asarray(multi, np.float64)[mg].reshape(-1, 4, 2),
              np.asarray(good, np.float64).reshape(-1, 4, 2)]
     c = np.concatenate(parts, axis=0)
     return c[np.all(np.isfinite(c), axis=(1, 2))]
@@ -258,11 +263,12 @@ class DatasetFile:
             out[want] = slab[idx[want] - b * b_]
         return out
 
-    def positives(self, source: str, indices=None) -> list:
-        """[(G_i, 4, 2) float64] :func:`positive_corners` of the frames ``indices`` (default all)."""
+    def positives(self, source: str, indices=None, max_multi: int | None = None) -> list:
+        """[(G_i, 4, 2) float64] :func:`positive_corners` of the frames ``indices`` (default all), with at most
+        ``max_multi`` good multi-grasps each (None: all)."""
         good, multi, mg = (self.grasps(source, n) for n in ("good", "multi", "multi_good"))
         idx = np.arange(len(good)) if indices is None else np.asarray(indices, dtype=np.int64)
-        return [positive_corners(good[i], multi[i], mg[i]) for i in idx]
+        return [positive_corners(good[i], multi[i], mg[i], max_multi) for i in idx]
 
     def close(self) -> None:
         if self._f is not None:

@@ -43,14 +43,15 @@ def phase_us(t_us, period_us) -> np.ndarray:
     return np.mod(np.asarray(t_us, np.int64), np.asarray(period_us, np.int64))
 
 
-def _deal(labels: np.ndarray, k: int, rng) -> tuple[list, list]:
-    """Unique labels shuffled and dealt into min(k, #labels) folds -> (frame folds, label folds)."""
+def _deal(labels: np.ndarray, k: int, rng, names=None) -> tuple[list, list]:
+    """Unique labels shuffled and dealt into min(k, #labels) folds -> (frame folds, label folds); names: the
+    name of each integer label, for the label folds (None: the labels as strings)."""
     uniq = np.unique(labels)
     k_eff = max(1, min(k, len(uniq)))
     perm = rng.permutation(len(uniq))
     groups = np.array_split(uniq[perm], k_eff) if len(uniq) else [np.array([])]
     return ([sorted(int(i) for i in np.flatnonzero(np.isin(labels, g))) for g in groups],
-            [sorted(str(o) for o in g) for g in groups])
+            [sorted(str(o) if names is None else str(names[int(o)]) for o in g) for g in groups])
 
 
 def _circ_gap(a0, a1, b0, b1, period):
@@ -89,8 +90,9 @@ def _blocked(t0_us, t1_us, period_us, k: int, guard_us: int, rng) -> dict:
 
 
 def make_splits(objects, k: int = 5, seed: int = 0, *, t0_us=None, t1_us=None, period_us=None, families=None,
-                guard_us: int = GUARD_US) -> dict:
-    """Seeded k-fold splits (Section VI-B).  objects: (N,) object name (or index) of each frame.
+                guard_us: int = GUARD_US, object_names=None) -> dict:
+    """Seeded k-fold splits (Section VI-B).  objects: (N,) object name (or index) of each frame; object_names:
+    with indices, the name of each, which object_wise's "objects" then lists (the folds depend on the indices).
 
     image_wise: frames shuffled, k folds.  object_wise: objects shuffled and dealt into min(k, #objects) folds,
     so all frames of an object are on one side.  With the frames' windows t0_us, t1_us (N,) and their episode's
@@ -102,7 +104,7 @@ def make_splits(objects, k: int = 5, seed: int = 0, *, t0_us=None, t1_us=None, p
     rng = np.random.default_rng(seed)
     perm = rng.permutation(n)
     img = [sorted(int(i) for i in f) for f in np.array_split(perm, k)] if n else [[] for _ in range(k)]
-    objw, objnames = _deal(objects, k, rng)
+    objw, objnames = _deal(objects, k, rng, object_names)
     out = {"seed": int(seed),
            "image_wise": {"k": int(k), "folds": img},
            "object_wise": {"k": len(objw), "folds": objw, "objects": objnames}}

@@ -93,22 +93,23 @@ def nearest_training_frames(dataset_dir, train_idx, test_idx, factor: int = 8, t
 
 
 def baseline_predictions(dataset_dir, train_idx, test_idx, source: str, seed: int = 0, factor: int = 8,
-                         test_gts=None, nearest=None) -> dict:
+                         test_gts=None, nearest=None, max_multi: int | None = None) -> dict:
     """{baseline name: [(P_i, 4, 2) prediction of each test frame]}: the baselines of :data:`BASELINES` for the
     frames ``test_idx``, labels from ``source``.  Without training frames only ``mean_centre`` is made.
     test_gts: the test frames' good grasps when already read; nearest: :func:`nearest_training_frames` when
-    already found (it does not depend on the source)."""
+    already found (it does not depend on the source); max_multi: the label density
+    (:func:`evgrasp.dataset.format.positive_corners`)."""
     if nearest is None and len(train_idx):
         nearest = nearest_training_frames(dataset_dir, train_idx, test_idx, factor)
     with DatasetFile(dataset_dir) as f:
-        gts = f.positives(source, test_idx) if test_gts is None else test_gts
+        gts = f.positives(source, test_idx, max_multi) if test_gts is None else test_gts
         out = {"mean_centre": mean_centre_random_angle(gts, np.random.default_rng(seed))}
         train_idx = np.asarray(train_idx, np.int64)
         if len(train_idx) == 0:
             return out
-        labels = [p for p in f.positives(source, train_idx) if len(p)]
+        labels = [p for p in f.positives(source, train_idx, max_multi) if len(p)]
         if labels:
             out["train_mean"] = [mean_grasp(np.concatenate(labels))[None]] * len(gts)
         good = f.grasps(source, "good")
-        out["nearest_neighbour"] = [top_label(good[j], p) for j, p in zip(nearest, f.positives(source, nearest))]
+        out["nearest_neighbour"] = [top_label(good[j], p) for j, p in zip(nearest, f.positives(source, nearest, max_multi))]
     return out

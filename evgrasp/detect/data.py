@@ -77,12 +77,13 @@ def split_indices(dataset_dir, split: str = "image_wise", fold: int = 0):
     return np.flatnonzero(mask), test
 
 
-def read_positives(dataset_dir, indices, source: str = "tracked") -> list:
-    """List of (G_i, 4, 2) float64 good-grasp corners (pixels) for the frames ``indices``."""
+def read_positives(dataset_dir, indices, source: str = "tracked", max_multi: int | None = None) -> list:
+    """List of (G_i, 4, 2) float64 good-grasp corners (pixels) for the frames ``indices``; max_multi: at most
+    that many good multi-grasps per frame (``evgrasp.dataset.format.positive_corners``; None: all)."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     with DatasetFile(dataset_dir) as f:
-        return f.positives(source, indices)
+        return f.positives(source, indices, max_multi)
 
 
 def complete_mask(dataset_dir, indices, source: str = "tracked") -> np.ndarray:

@@ -2,6 +2,7 @@
 
     python -m evgrasp.detect.evaluate RUN DATASET_DIR [--split image_wise|image_wise_blocked|object_wise|
         family_wise|all] [--fold F] [--source gt|tracked] [--all-frames] [--out DIR] [--time] [--score grasp|class]
+        [--good-per-object K]
 
 RUN: a checkpoint, a run folder (its last.pt), or a folder of run folders (e.g. one image-wise and one
 object-wise run): each run is evaluated on the test fold of its own split (or --split) of DATASET_DIR's
@@ -38,6 +39,11 @@ __all__ = ["find_runs", "predict_frames", "good_per_object", "score_source", "ev
            "evaluate", "plot_detections", "time_inference"]
 
 LIGHT = {1: "Light", 0: "Dark"}  # row labels of the paper's tables
+# The headline's label density: each frame is scored against the first HEADLINE_GOOD good multi-grasps of its
+# object (best first) and its LED-marked grasp, about as many positives per view as the Cornell grasping
+# dataset's 5.8 per image; denser labels make the metric more lenient (docs/validation_detection.md), so the
+# tables also give the score against every label.
+HEADLINE_GOOD = 6
 SPLIT_NAMES = {"image_wise": "image-wise", "image_wise_blocked": "image-wise blocked", "object_wise": "object-wise",
                "family_wise": "family-wise", "all": "all frames"}
 
@@ -72,14 +78,16 @@ def good_per_object(gts, objects) -> dict:
     return out
 
 
-def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, nearest=None) -> dict:
+def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, nearest=None,
+                 max_multi: int | None = None) -> dict:
     """The scores of one run's detections ``dets`` on frames ``idx`` against ``source``: Tables I/II by lighting,
     the headline and strict thresholds with 95 % intervals, the baselines on the same frames, the detector's
     margin over the best, the acceptance of labelled bad grasps, and the good grasps per object.
     Frames without labels count as misses (``n_without_gt`` says how many).  nearest: each test frame's nearest
-    training frame (:func:`evgrasp.detect.baselines.nearest_training_frames`) when already found."""
+    training frame (:func:`evgrasp.detect.baselines.nearest_training_frames`) when already found.  max_multi:
+    the label density, at most that many good multi-grasps per frame besides the marked one (None: all)."""
     info = read_info(dataset_dir)
-    gts = read_positives(dataset_dir, idx, source)
+    gts = read_positives(dataset_dir, idx, source, max_multi)
     with DatasetFile(dataset_dir) as f:
         bad = f.grasps(source, "bad")[idx]
     has = np.array([len(g) > 0 for g in gts], bool)
@@ -92,7 +100,8 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
                                               [scores[i] for i in sel])
     src["All"] = metrics.paper_tables(corners, gts, scores)
     src["detector"] = metrics.threshold_summary(corners, gts, scores)
-    preds = baseline_predictions(dataset_dir, train_idx, idx, source, seed, test_gts=gts, nearest=nearest)
+    preds = baseline_predictions(dataset_dir, train_idx, idx, source, seed, test_gts=gts, nearest=nearest,
+                                 max_multi=max_multi)
     src["baselines"] = {name: metrics.threshold_summary(p, gts) for name, p in preds.items()}
     head = {name: b["accuracy"][0] for name, b in src["baselines"].items()}
     best = max(head, key=head.get)
@@ -104,9 +113,13 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
     return src
 
 
-def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False, score="grasp", seed=0) -> dict:
+def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False, score="grasp", seed=0,
+                 good_per_object: int | None = HEADLINE_GOOD) -> dict:
     """Per-lighting Table I/II accuracies, baselines and bad-grasp acceptance against both annotation sources
-    (:func:`score_source`), for one run.  score: how detections are ranked (``evgrasp.detect.infer.postprocess``)."""
+    (:func:`score_source`), for one run.  score: how detections are ranked (``evgrasp.detect.infer.postprocess``).
+    good_per_object: the label density of ``by_source`` (at most that many good multi-grasps per frame besides
+    the marked one); ``by_source_all_labels`` then scores the same detections against every label.  None or 0:
+    every label in ``by_source``."""
     net, ck = load_checkpoint(ckpt_path)
     det = GraspDetector(net, score=score, bf16=trained_bf16(ck))
     split = "all" if all_frames else split or ck.get("split", "image_wise")
@@ -119,8 +132,12 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     nearest = nearest_training_frames(dataset_dir, train_idx, idx, test_frames=frames) if len(train_idx) else None
     res = {"checkpoint": str(ckpt_path), "dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold,
            "frames": "all" if split == "all" else "test fold", "n_frames": int(len(idx)), "score": score,
-           "bf16": det.bf16, "by_source": {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest)
-                                           for s in info.sources}}
+           "bf16": det.bf16, "good_per_object": good_per_object or None,
+           "by_source": {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest, good_per_object or None)
+                         for s in info.sources}}
+    if good_per_object:
+        res["by_source_all_labels"] = {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest)
+                                       for s in info.sources}
     res["_cache"] = (idx, frames, dets)
     return res
 
@@ -209,9 +226,10 @@ def plot_detections(frames, gts, dets, titles, path, multi_threshold=0.3, max_mu
 
 
 def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all_frames=False,
-             n_figure=5, timing=False, seed=0, score="grasp") -> dict:
+             n_figure=5, timing=False, seed=0, score="grasp", good_per_object: int | None = HEADLINE_GOOD) -> dict:
     """Evaluate every run under ``run``; write results.json, tables.md, fig15.png to ``out``.
-    source: the tables' annotations, one the dataset has (None: the first of :data:`SOURCES` that it has)."""
+    source: the tables' annotations, one the dataset has (None: the first of :data:`SOURCES` that it has).
+    good_per_object: the headline's label density (:func:`evaluate_run`); the tables give every label beside it."""
     if source is not None and source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     if split is not None and split not in EVAL_SPLITS:
@@ -226,21 +244,22 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
     out.mkdir(parents=True, exist_ok=True)
     results, table_rows, lines, base_lines = {"runs": []}, {}, [], []
     for ck in runs:
-        r = evaluate_run(ck, dataset_dir, split, fold, all_frames, score, seed)
+        r = evaluate_run(ck, dataset_dir, split, fold, all_frames, score, seed, good_per_object)
         idx, frames, dets = r.pop("_cache")
         name = SPLIT_NAMES[r["split"]]
         for label in ("Light", "Dark"):
             if label in r["by_source"][source]:
                 table_rows.setdefault(label, {})[name] = r["by_source"][source][label]
-        for s, v in r["by_source"].items():
-            head, base = summary_rows(name, Path(ck).parent.name, s, v)
-            lines += head
-            base_lines += base
+        for key, tag in (("by_source", ""), ("by_source_all_labels", ", all labels")):
+            for s, v in r.get(key, {}).items():
+                head, base = summary_rows(name, Path(ck).parent.name, s + tag, v)
+                lines += head
+                base_lines += base
         if timing:
             r["inference"] = time_inference(GraspDetector.from_checkpoint(ck), frames)
         results["runs"].append(r)
         # Fig. 15: one frame per test object, several objects.
-        gts = read_positives(dataset_dir, idx, source)
+        gts = read_positives(dataset_dir, idx, source, good_per_object or None)
         rng = np.random.default_rng(seed)
         objs = np.unique(info.object_id[idx])
         pick = []
@@ -258,12 +277,15 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
                             out / f"fig15_{r['split']}.png")
     thr = ", ".join(f"({100 * j:g}%, {a:g}°)" for j, a in metrics.THRESHOLDS)
     all_splits = "all frames" if all_frames or split == "all" else "test folds"
-    md = [f"Top-1 accuracy on `{dataset_dir}` against the `{source}` annotations "
+    density = (f"the first {good_per_object} good multi-grasps of each object and its marked grasp"
+               if good_per_object else "every labelled good grasp")
+    md = [f"Top-1 accuracy on `{dataset_dir}` against the `{source}` annotations, {density} "
           f"({all_splits}; detections ranked by the {score} score; frames without labels count as misses).", "",
           metrics.tables_markdown(table_rows, [n for n in SPLIT_NAMES.values()
                                                if any(n in row for row in table_rows.values())]), "",
           f"Accuracy (%) [binomial 95 % interval] at (Jaccard, angle) = {thr}, against each annotation source; "
-          "unlabelled: test frames without a good grasp (counted as misses); good grasps/object: labelled good "
+          f"rows without a note score against {density}, rows marked \"all labels\" against every labelled good "
+          "grasp; unlabelled: test frames without a good grasp (counted as misses); good grasps/object: labelled good "
           "grasps per frame of each test object; margin: the detector's (25%, 30°) accuracy minus the best "
           "baseline's on the same frames; bad accepted: labelled bad grasps the metric accepts when scored as "
           "predictions.", "",
@@ -299,8 +321,15 @@ def main(argv=None):
     ap.add_argument("--time", action="store_true", help="also time single-core inference")
     ap.add_argument("--score", default="grasp", choices=SCORES,
                     help="rank detections by 1 - p(no grasp) ('grasp') or by the angle class's probability ('class')")
+    ap.add_argument("--good-per-object", type=int, default=HEADLINE_GOOD,
+                    help=f"the headline's label density: score against the first K good multi-grasps of each object "
+                         f"and its marked grasp, and against every label beside it (default {HEADLINE_GOOD}; 0: "
+                         "every label only)")
     a = ap.parse_args(argv)
-    evaluate(a.run, a.dataset, a.out, a.split, a.fold, a.source, a.all_frames, timing=a.time, score=a.score)
+    if a.good_per_object < 0:
+        raise ValueError(f"--good-per-object must be >= 0 (0: every label), got {a.good_per_object}")
+    evaluate(a.run, a.dataset, a.out, a.split, a.fold, a.source, a.all_frames, timing=a.time, score=a.score,
+             good_per_object=a.good_per_object)
     out = Path(a.out) if a.out else (Path(a.run) if Path(a.run).is_dir() else Path(a.run).parent) / "eval"
     print((out / "tables.md").read_text())
 
