@@ -1,7 +1,7 @@
 """End-to-end recording benchmark on the default scene: sim s per wall s, events/s, frames/s,
 and the split between physics, rendering, compositing and emulation.
 
-    python -m evgrasp.bench.record [--object box_00] [--seconds 4] [--step led_good] [--dense-leds] [--realism real]
+    python -m evgrasp.bench.record [--object box_00] [--seconds 4] [--step led_good] [--dense-leds] [--realism clean]
     python -m evgrasp.bench.record --phenomena [--seconds 2]
 
 --dense-leds: every pixel gets a composited frame at each LED switching instant (the slower
@@ -60,17 +60,18 @@ def measure(rig, t0: int, t1: int, dvs=None, sampling=None) -> dict:
 
 
 def main(argv=None) -> int:
+    from sim.envs import GraspRig, RigConfig
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--object", default="box_00")
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds to record (4; --phenomena: 2)")
     ap.add_argument("--step", default="led_good", help="start at this step (led_good, led_bad, object_dark, ...)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dense-leds", action="store_true", help="composite whole frames at LED switching instants")
-    ap.add_argument("--realism", default="clean", choices=("clean", "real"), help="RigConfig.realism")
+    ap.add_argument("--realism", default=RigConfig.realism, choices=("clean", "real"),
+                    help=f"RigConfig.realism (default the rig's, {RigConfig.realism!r})")
     ap.add_argument("--phenomena", action="store_true", help="clean, real and real minus each phenomenon")
     a = ap.parse_args(argv)
-    from sim.envs import GraspRig, RigConfig
-
     if a.phenomena:
         seconds = a.seconds or 2.0
         print(f"scene {a.object}, {a.step} + {seconds:.2f} sim s, CPU time of this process, one run")

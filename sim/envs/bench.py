@@ -64,7 +64,9 @@ def main(argv=None):
     ap.add_argument("--object", default="mug_00", help="object name (default mug_00)")
     ap.add_argument("--frames", type=int, default=200, help="frames per measurement (default 200)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--realism", default="clean", help="clean (default) or real (textures, ...)")
+    ap.add_argument("--realism", default=RigConfig.realism, choices=("clean", "real"),
+                    help=f"RigConfig.realism: clean or real (textures, LED optics, ...; default the rig's, "
+                         f"{RigConfig.realism!r})")
     ap.add_argument("--grasps", action="store_true", help="the grasp labeller's statistics per object instead")
     ap.add_argument("--visibility", action="store_true", help="the placed LED layouts' visibility per family instead")
     a = ap.parse_args(argv)
