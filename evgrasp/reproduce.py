@@ -65,7 +65,9 @@ def main(argv=None) -> int:
     ap.add_argument("--objects", type=int, default=None, help="objects to generate (default 91; quick 4)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=1,
-                    help="generation worker processes; with 2 or more the two detector trainings run side by side")
+                    help="worker processes of the generation and the dataset build; with 2 or more the frequency "
+                         "study and the tracking evaluation run side by side, and so do the detector trainings, two "
+                         "at a time")
     ap.add_argument("--train-minutes", type=float, default=None, help="training budget per split (default 60; quick 2)")
     ap.add_argument("--report", default=None, help="report path (default OUT/validation.md; the repository's copy is "
                                                    "refreshed with --report docs/validation.md, as `make paper` does)")
@@ -104,6 +106,21 @@ def _reproduce(a, argv) -> int:
         times[name] = times.get(name, 0.0) + time.perf_counter() - s
         print(f"[{name}] {times[name]:.0f} s", flush=True)
 
+    side = a.workers >= 2
+
+    def independent(items):
+        """Stages (name, done, cmd) that need nothing of each other: side by side with two or more workers."""
+        todo = [(n, d, c) for n, d, c in items if not d.exists() or n in a.redo]
+        if not side or len(todo) < len(items):  # one after another, or only one left to do
+            for n, d, c in items:
+                stage(n, d, [c])
+            return
+        s = time.perf_counter()
+        _run_parallel([c for *_, c in todo], [out / f"reproduce.{n}.log" for n, *_ in todo])
+        for n, *_ in todo:
+            times[n] = time.perf_counter() - s
+        print(f"[{' + '.join(n for n, *_ in todo)}] {time.perf_counter() - s:.0f} s, side by side", flush=True)
+
     data = out / "data"
     gen = [py, "generate.py", "--objects", str(n_obj), "--out", data, "--seed", str(a.seed),
            "--workers", str(a.workers)] + (["--preset", "smoke"] if q else [])
@@ -111,20 +128,18 @@ def _reproduce(a, argv) -> int:
     freq = [py, "-m", "evgrasp.studies.frequency", "--out", out / "frequency.png", "--json", out / "frequency.json"]
     if q:
         freq += ["--trials", "single_static", "default_moving", "--motion-period-s", "0.5"]
-    stage("frequency", out / "frequency.json", [freq])
-    stage("tracking", out / "tracking" / "results.json",
-          [[py, "-m", "evgrasp.tracking.evaluate", data / "episodes", "--out", out / "tracking", "--trials",
-            str(min(40, 2 * n_obj)), "--seed", str(a.seed)] + ([] if q else ["--noise-hz", "0,1,5"])])
+    track = [py, "-m", "evgrasp.tracking.evaluate", data / "episodes", "--out", out / "tracking", "--trials",
+             str(min(40, 2 * n_obj)), "--seed", str(a.seed)] + ([] if q else ["--noise-hz", "0,1,5"])
+    independent([("frequency", out / "frequency.json", freq), ("tracking", out / "tracking" / "results.json", track)])
     ds = out / "dataset"
     stage("dataset", ds / "splits.json",
-          [[py, "-m", "evgrasp.dataset", "build", data / "episodes", ds, "--seed", str(a.seed)]
-           + (["--k-folds", "2"] if q else []),
+          [[py, "-m", "evgrasp.dataset", "build", data / "episodes", ds, "--seed", str(a.seed), "--workers",
+            str(a.workers)] + (["--k-folds", "2"] if q else []),
            [py, "-m", "evgrasp.dataset", "validate", ds, "--json", out / "annotation.json"],
            [py, "-m", "evgrasp.dataset", "figures", ds, "--out", out / "figures"]])
     runs = out / "detect"
     # The paper's two splits and the two that measure generalisation (no near-duplicate frames across the split;
     # whole object families held out).  With two or more workers, two trainings run side by side, one thread each.
-    side = a.workers >= 2
     splits = ("image_wise", "image_wise_blocked", "object_wise", "family_wise")
     train = [[py, "-m", "evgrasp.detect.train", ds, "--out", runs / sp, "--split", sp, "--max-minutes",
               str(minutes), "--seed", str(a.seed), "--no-progress"] + (["--threads", "1"] if side else [])

@@ -38,3 +38,25 @@ def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
     assert (docs.stat().st_mtime_ns if docs.exists() else None) == before
     custom = tmp_path / "elsewhere" / "report.md"
     assert main(["--out", str(tmp_path), "--report", str(custom)]) == 0 and custom.exists()
+
+
+def test_independent_stages_run_side_by_side_and_the_build_uses_the_workers(tmp_path, monkeypatch):
+    """With two workers the frequency study and the tracking evaluation are one side-by-side call, the dataset
+    build gets --workers 2, and the trainings go two at a time; with one worker everything runs in turn."""
+    import evgrasp.reproduce as rp
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "README.md").write_text("generated")
+    for workers in (2, 1):
+        calls = []
+        monkeypatch.setattr(rp, "_run_parallel", lambda cmds, logs: calls.append([[str(x) for x in c] for c in cmds]))
+        monkeypatch.setattr(rp, "_run", lambda cmd, log: calls.append([[str(x) for x in cmd]]))
+        assert main(["--out", str(tmp_path), "--workers", str(workers)]) == 0
+        mods = [[c[2] if c[1] == "-m" else c[1] for c in call] for call in calls]
+        build = next(c for call in calls for c in call if c[2:4] == ["evgrasp.dataset", "build"])
+        assert build[build.index("--workers") + 1] == str(workers)
+        if workers == 2:
+            assert mods[0] == ["evgrasp.studies.frequency", "evgrasp.tracking.evaluate"]
+            assert [len(m) for m in mods if m[0] == "evgrasp.detect.train"] == [2, 2]
+        else:
+            assert mods[:2] == [["evgrasp.studies.frequency"], ["evgrasp.tracking.evaluate"]]
+            assert [len(m) for m in mods if m[0] == "evgrasp.detect.train"] == [1, 1, 1, 1]
