@@ -189,6 +189,27 @@ def _annotation_table(ann: dict) -> list[str]:
     return rows if len(rows) > 2 else ["(not produced)"]
 
 
+def provenance(out: Path) -> str:
+    """What made the run: this code's version and git commit, and the versions that recorded its episodes."""
+    import evgrasp
+
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+    commit = git("rev-parse", "--short", "HEAD")
+    if commit and git("status", "--porcelain", "--untracked-files=no"):
+        commit += " with uncommitted changes"
+    line = f"Code: evgrasp {evgrasp.__version__}" + (f", commit {commit}" if commit else "")
+    manifest = out / "data" / "manifest.json"
+    if manifest.exists():
+        eps = json.loads(manifest.read_text()).get("episodes", {})
+        versions = sorted({str(e.get("evgrasp_version", "unknown")) for e in eps.values()})
+        line += f"; its {len(eps)} episodes were recorded by evgrasp {', '.join(versions)}"
+    return line + "."
+
+
 def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
     freq = json.loads((out / "frequency.json").read_text()) if (out / "frequency.json").exists() else {}
     ann = json.loads((out / "annotation.json").read_text()) if (out / "annotation.json").exists() else {}
@@ -196,6 +217,7 @@ def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
         "# Validation: the paper's results, regenerated from the twin",
         "",
         f"Produced by `{command}` (work folder `{os.path.relpath(out, ROOT)}`)" + (" — quick subset." if quick else "."),
+        provenance(out),
         "Every number below comes from simulation and is measured against the twin's exact ground truth.",
         "",
         "## Frequency selection (Section III-A, Figs. 4-5)",

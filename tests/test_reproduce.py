@@ -1,7 +1,10 @@
 """The reproduce pipeline's process runner: side-by-side stages, one log each, loud failures."""
+import json
 import sys
 
 import pytest
+
+import evgrasp
 
 from evgrasp.reproduce import ROOT, StageFailed, _run_parallel, main
 
@@ -33,8 +36,12 @@ def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
     (tmp_path / "frequency.json").write_text("{}")
     docs = ROOT / "docs" / "validation.md"
     before = docs.stat().st_mtime_ns if docs.exists() else None
+    (tmp_path / "data" / "manifest.json").write_text(json.dumps({"episodes": {"a-00": {"evgrasp_version": "0.3.0"},
+                                                                         "b-00": {"evgrasp_version": "0.4.0"}}}))
     assert main(["--out", str(tmp_path)]) == 0
-    assert "# Validation" in (tmp_path / "validation.md").read_text()
+    text = (tmp_path / "validation.md").read_text()
+    assert "# Validation" in text and f"Code: evgrasp {evgrasp.__version__}" in text
+    assert "its 2 episodes were recorded by evgrasp 0.3.0, 0.4.0." in text
     assert (docs.stat().st_mtime_ns if docs.exists() else None) == before
     custom = tmp_path / "elsewhere" / "report.md"
     assert main(["--out", str(tmp_path), "--report", str(custom)]) == 0 and custom.exists()
