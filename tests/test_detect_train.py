@@ -439,3 +439,56 @@ def test_evaluate_on_a_dataset_without_ground_truth(tiny_dataset, overfit_run, t
     full = evaluate(run, tiny_dataset, tmp_path / "e_full", source="gt")["runs"][0]["by_source"]["gt"]
     rec = json.loads((tmp_path / "e" / "results.json").read_text())["runs"][0]["by_source"]
     assert list(rec) == ["tracked"] and rec["tracked"]["All"] == full["All"]
+
+
+def test_training_on_every_frame_of_the_first_objects(tiny_dataset, tmp_path):
+    """split "all" learns from every frame; max_train_objects keeps the frames of the first N objects only."""
+    from evgrasp.detect.data import training_frames
+    info = read_info(tiny_dataset)
+    assert training_frames(tiny_dataset, "all").tolist() == list(range(info.n_frames))
+    first = np.flatnonzero(info.object_id == 0)
+    assert training_frames(tiny_dataset, "all", 0, 1).tolist() == first.tolist() and 0 < len(first) < info.n_frames
+    tr, _ = split_indices(tiny_dataset, "image_wise", 1)
+    assert training_frames(tiny_dataset, "image_wise", 1, 1).tolist() == [i for i in tr if info.object_id[i] == 0]
+    with pytest.raises(ValueError, match="max_objects"):
+        training_frames(tiny_dataset, "all", 0, -1)
+    tc = TrainConfig(epochs=1, batch_size=4, augment=False, source="gt")
+    train(tiny_dataset, tmp_path / "r", TINY, tc, split="all", seed=0, progress=False, log=lambda s: None,
+          max_train_objects=1)
+    run = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert (run["n_train"], run["n_test"], run["max_train_objects"]) == (len(first), 0, 1)
+
+
+def test_external_scoring_takes_the_baselines_from_the_runs_own_training_frames(tiny_dataset, tmp_path):
+    """Scored on a dataset it never saw (--split all), a run's train_mean and nearest-neighbour baselines come from
+    the frames it learnt from, in its own dataset: checked against a brute-force lookup."""
+    from evgrasp.detect.baselines import downsample, mean_grasp, top_label
+    from evgrasp.detect.evaluate import evaluate_run
+    tc = TrainConfig(epochs=1, batch_size=4, augment=False, source="gt")
+    train(tiny_dataset, tmp_path / "r", TINY, tc, split="all", seed=0, progress=False, log=lambda s: None,
+          max_train_objects=1)
+    other = write_synthetic_dataset(tmp_path / "other", SyntheticConfig(n_objects=2, frames_per_episode=2,
+                                                                        k_folds=2), seed=7)
+    r = evaluate_run(tmp_path / "r", other, split="all", good_per_object=0)
+    assert r["baselines_trained_on"] == str(tiny_dataset)
+    idx, frames, _ = r.pop("_cache")
+    train_idx = np.flatnonzero(read_info(tiny_dataset).object_id == 0)
+    tr_frames = read_frames(tiny_dataset, train_idx)
+    d = ((downsample(frames)[:, None].astype(np.float64) - downsample(tr_frames)[None]) ** 2).sum(-1)
+    near = train_idx[np.argmin(d, axis=1)]
+    with h5py.File(tiny_dataset / "dataset.h5", "r") as f:
+        good = f["grasps/gt/good"][()]
+    pos = read_positives(tiny_dataset, near, "gt")
+    gts = read_positives(other, idx, "gt")
+    exp_nn = np.mean([metrics.is_correct(top_label(good[j], p)[0], g) for j, p, g in zip(near, pos, gts)])
+    mean = mean_grasp(np.concatenate(read_positives(tiny_dataset, train_idx, "gt")))
+    exp_mean = np.mean([metrics.is_correct(mean, g) for g in gts])
+    b = r["by_source"]["gt"]["baselines"]
+    assert b["nearest_neighbour"]["accuracy"][0] == pytest.approx(exp_nn)
+    assert b["train_mean"]["accuracy"][0] == pytest.approx(exp_mean)
+    # a run whose dataset is gone: the baseline that needs no training frames only
+    ck = torch.load(tmp_path / "r" / "last.pt", weights_only=False)
+    ck["dataset"] = str(tmp_path / "nowhere")
+    (tmp_path / "gone").mkdir()
+    torch.save(ck, tmp_path / "gone" / "last.pt")
+    assert list(evaluate_run(tmp_path / "gone", other, split="all")["by_source"]["gt"]["baselines"]) == ["mean_centre"]

@@ -81,35 +81,45 @@ def top_label(good, positives) -> np.ndarray:
     return np.asarray(positives, np.float64)[:1].reshape(-1, 4, 2)
 
 
-def nearest_training_frames(dataset_dir, train_idx, test_idx, factor: int = 8, test_frames=None,
+def nearest_training_frames(dataset_dir, train_idx, test_idx, factor: int = 8, test_frames=None, train_dir=None,
                             block: int = 1024) -> np.ndarray:
-    """(M,) dataset index of each test frame's nearest training frame in raw pixels (:func:`downsample`, L2).
-    test_frames: the (M, H, W, C) test frames when already read.  Training frames are read in blocks."""
+    """(M,) index of each test frame's nearest training frame in raw pixels (:func:`downsample`, L2), an index of
+    ``train_dir`` (None: ``dataset_dir``, which holds the test frames).  test_frames: the (M, H, W, C) test frames
+    when already read.  Training frames are read in blocks."""
     tr = np.asarray(train_idx, np.int64)
-    with DatasetFile(dataset_dir) as f:
+    with DatasetFile(dataset_dir if train_dir is None else train_dir) as f:
         feats = np.concatenate([downsample(f.frames(tr[s:s + block]), factor) for s in range(0, len(tr), block)])
-        q = downsample(f.frames(test_idx) if test_frames is None else test_frames, factor)
+    if test_frames is None:
+        with DatasetFile(dataset_dir) as f:
+            test_frames = f.frames(test_idx)
+    q = downsample(test_frames, factor)
+    if q.shape[1] != feats.shape[1]:
+        raise ValueError(f"the training frames ({train_dir}) and the test frames ({dataset_dir}) differ in size or "
+                         "channels; build both datasets with the same --channels and camera")
     return tr[nearest_indices(feats, q)]
 
 
 def baseline_predictions(dataset_dir, train_idx, test_idx, source: str, seed: int = 0, factor: int = 8,
-                         test_gts=None, nearest=None, max_multi: int | None = None) -> dict:
+                         test_gts=None, nearest=None, max_multi: int | None = None, train_dir=None) -> dict:
     """{baseline name: [(P_i, 4, 2) prediction of each test frame]}: the baselines of :data:`BASELINES` for the
     frames ``test_idx``, labels from ``source``.  Without training frames only ``mean_centre`` is made.
     test_gts: the test frames' good grasps when already read; nearest: :func:`nearest_training_frames` when
     already found (it does not depend on the source); max_multi: the label density
-    (:func:`evgrasp.dataset.format.positive_corners`)."""
+    (:func:`evgrasp.dataset.format.positive_corners`); train_dir: the dataset of the training frames ``train_idx``
+    (None: ``dataset_dir``), for a test set the run never saw."""
     if nearest is None and len(train_idx):
-        nearest = nearest_training_frames(dataset_dir, train_idx, test_idx, factor)
+        nearest = nearest_training_frames(dataset_dir, train_idx, test_idx, factor, train_dir=train_dir)
     with DatasetFile(dataset_dir) as f:
         gts = f.positives(source, test_idx, max_multi) if test_gts is None else test_gts
-        out = {"mean_centre": mean_centre_random_angle(gts, np.random.default_rng(seed))}
-        train_idx = np.asarray(train_idx, np.int64)
-        if len(train_idx) == 0:
-            return out
+    out = {"mean_centre": mean_centre_random_angle(gts, np.random.default_rng(seed))}
+    train_idx = np.asarray(train_idx, np.int64)
+    if len(train_idx) == 0:
+        return out
+    with DatasetFile(dataset_dir if train_dir is None else train_dir) as f:
         labels = [p for p in f.positives(source, train_idx, max_multi) if len(p)]
         if labels:
             out["train_mean"] = [mean_grasp(np.concatenate(labels))[None]] * len(gts)
         good = f.grasps(source, "good")
-        out["nearest_neighbour"] = [top_label(good[j], p) for j, p in zip(nearest, f.positives(source, nearest, max_multi))]
+        out["nearest_neighbour"] = [top_label(good[j], p)
+                                    for j, p in zip(nearest, f.positives(source, nearest, max_multi))]
     return out

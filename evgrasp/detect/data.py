@@ -20,7 +20,8 @@ from evgrasp.markers import corners_to_grasp
 
 from .box_utils import grasps_to_targets
 
-__all__ = ["SPLITS", "EVAL_SPLITS", "SOURCES", "DatasetInfo", "read_info", "split_indices", "positive_corners",
+__all__ = ["SPLITS", "EVAL_SPLITS", "SOURCES", "DatasetInfo", "read_info", "split_indices", "training_frames",
+           "positive_corners",
            "read_positives", "complete_mask", "read_frames", "augment", "frame_to_tensor", "GraspFrames", "collate"]
 
 SPLITS = STORED_SPLITS  # the folds of splits.json (evgrasp.dataset.splits)
@@ -75,6 +76,19 @@ def split_indices(dataset_dir, split: str = "image_wise", fold: int = 0):
     mask[test] = False
     mask[np.asarray(stored[split].get("guard", [[]] * len(folds))[fold], dtype=np.int64)] = False
     return np.flatnonzero(mask), test
+
+
+def training_frames(dataset_dir, split: str = "image_wise", fold: int = 0, max_objects: int = 0) -> np.ndarray:
+    """The frames a run learns from: the training frames of ``split``'s fold (``split_indices``; "all": every
+    frame), of the dataset's first ``max_objects`` objects only (its object order, e.g. gen_000000, gen_000001, ...
+    for generated objects; 0: every object).  Sorted."""
+    train, test = split_indices(dataset_dir, split, fold)
+    idx = test if split == "all" else train
+    if max_objects < 0:
+        raise ValueError(f"max_objects must be >= 0 (0: every object), got {max_objects}")
+    if max_objects:
+        idx = idx[read_info(dataset_dir).object_id[idx] < max_objects]
+    return idx
 
 
 def read_positives(dataset_dir, indices, source: str = "tracked", max_multi: int | None = None) -> list:

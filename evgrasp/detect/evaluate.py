@@ -32,7 +32,7 @@ from evgrasp.markers import AUX_EDGES, GRASP_EDGES
 from evgrasp.dataset.format import DatasetFile
 
 from .baselines import BASELINES, baseline_predictions, nearest_training_frames
-from .data import EVAL_SPLITS, SOURCES, read_frames, read_info, read_positives, split_indices
+from .data import EVAL_SPLITS, SOURCES, read_frames, read_info, read_positives, split_indices, training_frames
 from .infer import SCORES, GraspDetector, load_checkpoint, trained_bf16
 
 __all__ = ["find_runs", "predict_frames", "good_per_object", "score_source", "evaluate_run", "summary_rows",
@@ -79,13 +79,14 @@ def good_per_object(gts, objects) -> dict:
 
 
 def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, nearest=None,
-                 max_multi: int | None = None) -> dict:
+                 max_multi: int | None = None, train_dir=None) -> dict:
     """The scores of one run's detections ``dets`` on frames ``idx`` against ``source``: Tables I/II by lighting,
     the headline and strict thresholds with 95 % intervals, the baselines on the same frames, the detector's
     margin over the best, the acceptance of labelled bad grasps, and the good grasps per object.
     Frames without labels count as misses (``n_without_gt`` says how many).  nearest: each test frame's nearest
     training frame (:func:`evgrasp.detect.baselines.nearest_training_frames`) when already found.  max_multi:
-    the label density, at most that many good multi-grasps per frame besides the marked one (None: all)."""
+    the label density, at most that many good multi-grasps per frame besides the marked one (None: all).
+    train_dir: the dataset of ``train_idx`` when it is not ``dataset_dir`` (a test set the run never saw)."""
     info = read_info(dataset_dir)
     gts = read_positives(dataset_dir, idx, source, max_multi)
     with DatasetFile(dataset_dir) as f:
@@ -101,7 +102,7 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
     src["All"] = metrics.paper_tables(corners, gts, scores)
     src["detector"] = metrics.threshold_summary(corners, gts, scores)
     preds = baseline_predictions(dataset_dir, train_idx, idx, source, seed, test_gts=gts, nearest=nearest,
-                                 max_multi=max_multi)
+                                 max_multi=max_multi, train_dir=train_dir)
     src["baselines"] = {name: metrics.threshold_summary(p, gts) for name, p in preds.items()}
     head = {name: b["accuracy"][0] for name, b in src["baselines"].items()}
     best = max(head, key=head.get)
@@ -119,7 +120,8 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     (:func:`score_source`), for one run.  score: how detections are ranked (``evgrasp.detect.infer.postprocess``).
     good_per_object: the label density of ``by_source`` (at most that many good multi-grasps per frame besides
     the marked one); ``by_source_all_labels`` then scores the same detections against every label.  None or 0:
-    every label in ``by_source``."""
+    every label in ``by_source``.  With split "all" (a dataset the run never saw) the baselines that need
+    training frames take the run's own (its checkpoint's dataset, split and objects) when that dataset is here."""
     net, ck = load_checkpoint(ckpt_path)
     det = GraspDetector(net, score=score, bf16=trained_bf16(ck))
     split = "all" if all_frames else split or ck.get("split", "image_wise")
@@ -127,19 +129,33 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     fold = 0 if split == "all" else fold
     info = read_info(dataset_dir)
     train_idx, idx = split_indices(dataset_dir, split, fold)
+    train_dir = _own_training_set(ck, dataset_dir) if split == "all" else None
+    if train_dir is not None:
+        train_idx = training_frames(train_dir, ck.get("split", "image_wise"), ck.get("fold", 0),
+                                    ck.get("max_train_objects", 0))
     frames = read_frames(dataset_dir, idx)
     dets = predict_frames(det, frames)
-    nearest = nearest_training_frames(dataset_dir, train_idx, idx, test_frames=frames) if len(train_idx) else None
+    nearest = nearest_training_frames(dataset_dir, train_idx, idx, test_frames=frames, train_dir=train_dir) \
+        if len(train_idx) else None
     res = {"checkpoint": str(ckpt_path), "dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold,
            "frames": "all" if split == "all" else "test fold", "n_frames": int(len(idx)), "score": score,
            "bf16": det.bf16, "good_per_object": good_per_object or None,
-           "by_source": {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest, good_per_object or None)
-                         for s in info.sources}}
+           "baselines_trained_on": str(train_dir or dataset_dir) if len(train_idx) else None,
+           "by_source": {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest, good_per_object or None,
+                                         train_dir) for s in info.sources}}
     if good_per_object:
-        res["by_source_all_labels"] = {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest)
-                                       for s in info.sources}
+        res["by_source_all_labels"] = {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest,
+                                                       train_dir=train_dir) for s in info.sources}
     res["_cache"] = (idx, frames, dets)
     return res
+
+
+def _own_training_set(ck: dict, dataset_dir):
+    """The dataset a checkpoint learnt from, when it is here and is not ``dataset_dir`` (else None)."""
+    own = ck.get("dataset")
+    if not own or not (Path(own) / "splits.json").exists():
+        return None
+    return None if Path(own).resolve() == Path(dataset_dir).resolve() else Path(own)
 
 
 def _pct_ci(summary: dict, i: int = 0) -> str:

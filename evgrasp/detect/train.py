@@ -27,7 +27,8 @@ from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 
 from .box_utils import match
-from .data import SOURCES, SPLITS, GraspFrames, collate, complete_mask, read_frames, read_info, split_indices
+from .data import EVAL_SPLITS, SOURCES, GraspFrames, collate, complete_mask, read_frames, read_info, split_indices, \
+    training_frames
 from .loss import MultiBoxLoss
 from .model import BACKBONES, PRESETS, DetectorConfig, build_detector
 
@@ -148,15 +149,20 @@ def _eval_loss(net, loader, criterion, tc, priors, device) -> float:
 
 def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split: str = "image_wise",
           fold: int = 0, seed: int = 0, resume: bool = False, vgg_weights=None, max_train_frames: int = 0,
-          progress: bool = True, log=print, plot_every: int = 1, device: str = "cpu") -> list:
-    """Train and return the history (list of per-epoch dicts).  See the module docstring."""
+          progress: bool = True, log=print, plot_every: int = 1, device: str = "cpu", max_train_objects: int = 0) -> list:
+    """Train and return the history (list of per-epoch dicts).  See the module docstring.  split "all": learn from
+    every frame (no test fold); max_train_objects: only from the dataset's first that many objects (0: all)."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    train_idx, test_idx = split_indices(dataset_dir, split, fold)
+    train_idx = training_frames(dataset_dir, split, fold, max_train_objects)
+    test_idx = np.zeros(0, np.int64) if split == "all" else split_indices(dataset_dir, split, fold)[1]
+    if len(train_idx) == 0:
+        raise ValueError(f"{dataset_dir}: no training frames in {split} fold {fold}"
+                         + (f" among its first {max_train_objects} objects" if max_train_objects else ""))
     if tc.complete_only:
         train_idx = train_idx[complete_mask(dataset_dir, train_idx, tc.source)]
         if len(train_idx) == 0:
@@ -199,6 +205,7 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
         history, start_epoch, elapsed_s = ck["history"], ck["epoch"], ck.get("elapsed_s", 0.0)
         log(f"resumed from {ckpt_path} at epoch {start_epoch}")
     meta = {"dataset": str(Path(dataset_dir).resolve()), "split": split, "fold": fold, "seed": seed,
+            "max_train_objects": int(max_train_objects),
             "train": dataclasses.asdict(tc), "n_train": int(len(train_idx)), "n_test": int(len(test_idx))}
     write_json_atomic(run_dir / "run.json", {**meta, "detector": detector.to_dict()}, indent=1)
     t_start = time.time() - elapsed_s  # the time budget spans resumed runs
@@ -267,7 +274,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description="Train the grasp detector (Sections V-VI).")
     ap.add_argument("dataset", help="assembled dataset folder (dataset.h5 + splits.json)")
     ap.add_argument("--out", required=True, help="run folder")
-    ap.add_argument("--split", default="image_wise", choices=SPLITS)
+    ap.add_argument("--split", default="image_wise", choices=EVAL_SPLITS,
+                    help="the split whose training frames to learn from (all: every frame, no test fold)")
     ap.add_argument("--fold", type=int, default=0)
     ap.add_argument("--config", default="cpu", choices=sorted(PRESETS))
     ap.add_argument("--epochs", type=int)
@@ -288,6 +296,8 @@ def main(argv=None):
     ap.add_argument("--width-mult", type=float, help="network width multiplier (cpu 0.25, paper 1.0)")
     ap.add_argument("--backbone", choices=sorted(BACKBONES), help="network backbone (default: the preset's, vgg16)")
     ap.add_argument("--max-train-frames", type=int, default=0, help="subsample the training set (0 = all)")
+    ap.add_argument("--max-train-objects", type=int, default=0,
+                    help="learn only from the frames of the dataset's first N objects (0 = all)")
     ap.add_argument("--vgg-weights", help="ImageNet VGG16 state dict (torchvision or ssd.pytorch layout)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
@@ -314,7 +324,8 @@ def main(argv=None):
     det_over.update({k: v for k, v in dict(width_mult=a.width_mult, backbone=a.backbone).items() if v is not None})
     det = dataclasses.replace(PRESETS[a.config], **det_over)
     train(a.dataset, a.out, det, tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
-          a.max_train_frames, progress=not a.no_progress, log=_log, device=a.device)
+          a.max_train_frames, progress=not a.no_progress, log=_log, device=a.device,
+          max_train_objects=a.max_train_objects)
 
 
 if __name__ == "__main__":
