@@ -1,0 +1,174 @@
+"""The scaling curve: detector accuracy against the number of training objects (docs/validation_detection.md).
+
+    python -m evgrasp.studies.scaling --out runs/scaling [--sizes 20,91,300,1000] [--minutes 60] [--workers 2]
+        [--test-generated 40] [--families 20] [--seed 0] [--quick]
+
+Training pool: the generated objects gen:0 to gen:(N_max - 1) (sim/envs/procedural.py), recorded with the detector
+preset (the object-only steps, labelled from ground truth; ``generate.py --preset detector``).  Size N learns from
+the first N of them (``detect.train --split all --max-train-objects N --source gt``), every size for the same
+wall-clock budget on one thread, two side by side with two or more workers.  Two test sets the training never drew
+from, each scored at the headline label density against exact labels, with the baselines on the same frames
+(``detect.evaluate --split all``: train_mean and nearest neighbour from the run's own training frames):
+
+- ``families``: the first object of each library family (sim/envs/objects.py), shapes designed apart from the
+  generator: the kinds the training never drew from;
+- ``generated``: generated objects of a disjoint seed range (gen:900000 on), unseen draws of the training's own
+  generator: the in-distribution, object-wise score.
+
+Writes OUT/scaling.json, OUT/scaling.md and OUT/scaling.png.  Every stage is resumable (skipped when its output
+exists); the same seed gives the same episodes, datasets and splits whatever the workers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from evgrasp.cli import run_cli
+from evgrasp.io import write_json_atomic, write_text_atomic
+from evgrasp.reproduce import StageFailed, _run, _run_parallel
+
+__all__ = ["TEST_SEED0", "test_sets", "collect", "write_outputs", "main"]
+
+TEST_SEED0 = 900_000  # the generated test objects' first seed, far from any training pool's
+TESTS = ("families", "generated")
+
+
+def test_sets(n_families: int, n_generated: int) -> dict:
+    """{test set: generate.py --objects arguments}: the first object of the first ``n_families`` library families,
+    and ``n_generated`` generated objects from :data:`TEST_SEED0` on."""
+    from sim.envs.objects import FAMILIES
+    fams = list(FAMILIES)[:n_families]
+    return {"families": [f"{f}_00" for f in fams],
+            "generated": [f"gen:{TEST_SEED0}-{TEST_SEED0 + n_generated - 1}"]}
+
+
+def _headline(res: dict) -> dict:
+    """One evaluation's (25 %, 30°) figures against exact labels: detector and baselines with 95 % intervals."""
+    src = res["runs"][0]["by_source"]["gt"]
+    row = {"frames": src["detector"]["n_images"], "detector": src["detector"]["accuracy"][0],
+           "detector_ci95": src["detector"]["ci95"][0], "best_baseline": src["best_baseline"], "margin": src["margin"]}
+    for name, b in src["baselines"].items():
+        row[name] = b["accuracy"][0]
+        row[f"{name}_ci95"] = b["ci95"][0]
+    return row
+
+
+def collect(out: Path, sizes) -> dict:
+    """{"sizes": [...], "families": [row per size], "generated": [...]} from OUT/eval/n<N>_<test>/results.json."""
+    rows = {t: [] for t in TESTS}
+    for n in sizes:
+        for t in TESTS:
+            res = json.loads((out / "eval" / f"n{n}_{t}" / "results.json").read_text())
+            fin = json.loads((out / "runs" / f"n{n}" / "finished.json").read_text())
+            rows[t].append({"n_objects": int(n), "epochs": fin.get("epochs_done"), "minutes": fin.get("minutes"),
+                            "n_train_frames": fin.get("n_train"), **_headline(res)})
+    return {"sizes": [int(n) for n in sizes], **rows}
+
+
+def write_outputs(out: Path, summary: dict, command: str) -> None:
+    """OUT/scaling.json, OUT/scaling.md (a table per test set) and OUT/scaling.png (accuracy against N)."""
+    write_json_atomic(out / "scaling.json", summary, indent=1)
+
+    def pct(a, ci=None):
+        return "-" if a is None else f"{100 * a:.1f}" + ("" if ci is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]")
+    L = [f"Produced by `{command}`. Top-1 at (25 %, 30°) against exact labels at the headline label density, "
+         "% [95 % interval]; baselines on the same frames.", ""]
+    for t in TESTS:
+        L += [f"**{t}**", "", "| training objects | frames | epochs | detector | mean_centre | train_mean | "
+              "nearest_neighbour | margin over the best |", "|---|---|---|---|---|---|---|---|"]
+        for r in summary[t]:
+            L.append(f"| {r['n_objects']} | {r['frames']} | {r['epochs']} | {pct(r['detector'], r['detector_ci95'])} | "
+                     f"{pct(r.get('mean_centre'))} | {pct(r.get('train_mean'))} | {pct(r.get('nearest_neighbour'))} | "
+                     f"{100 * r['margin']:+.1f} |")
+        L.append("")
+    gap = [f"{100 * (f['detector'] - g['detector']):+.1f}" for f, g in zip(summary["families"], summary["generated"])]
+    L += ["Families minus generated (points), per size: " + ", ".join(gap) + ".", ""]
+    write_text_atomic(out / "scaling.md", "\n".join(L) + "\n")
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
+    for ax, t in zip(axes, TESTS):
+        rows = summary[t]
+        n = [r["n_objects"] for r in rows]
+        ax.errorbar(n, [100 * r["detector"] for r in rows], capsize=3, marker="o", label="detector",
+                    yerr=np.abs(np.array([[100 * (r["detector"] - r["detector_ci95"][0]),
+                                           100 * (r["detector_ci95"][1] - r["detector"])] for r in rows]).T))
+        for name, style in (("mean_centre", "--"), ("train_mean", ":"), ("nearest_neighbour", "-.")):
+            if all(name in r for r in rows):
+                ax.plot(n, [100 * r[name] for r in rows], style, color="grey", label=name)
+        ax.set_xscale("log")
+        ax.set_xticks(n, [str(v) for v in n])
+        ax.minorticks_off()
+        ax.set_xlabel("training objects (generated)")
+        ax.set_title(f"test: {t}", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("top-1 at (25 %, 30°), %")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "scaling.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m evgrasp.studies.scaling", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="runs/scaling")
+    ap.add_argument("--sizes", default="20,91,300,1000", help="training pool sizes (generated objects)")
+    ap.add_argument("--minutes", type=float, default=60.0, help="training budget per size, wall minutes on one thread")
+    ap.add_argument("--test-generated", type=int, default=40, help="generated test objects")
+    ap.add_argument("--families", type=int, default=None, help="library families in the families test (default all)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--quick", action="store_true", help="tiny sizes, a short motion period and short trainings (tests)")
+    a = ap.parse_args(argv)
+    sizes = sorted({int(s) for s in str(a.sizes).split(",") if s.strip()})
+    if not sizes or sizes[0] < 1:
+        raise ValueError(f"--sizes must be positive object counts, e.g. 20,91,300, got {a.sizes!r}")
+    if a.test_generated < 1 or a.minutes <= 0 or a.workers < 1:
+        raise ValueError("--test-generated and --workers must be >= 1 and --minutes > 0")
+    out = Path(a.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "scaling.log"
+    py, s = sys.executable, str(a.seed)
+    short = ["--set", "motion_period_s=0.5"] if a.quick else []
+    sets = {"pool": [f"gen:0-{sizes[-1] - 1}"], **test_sets(a.families or 10**6, a.test_generated)}
+    try:
+        for name, objects in sets.items():  # generation and dataset build, each resumable
+            data, ds = out / name, out / f"{name}_ds"
+            if not (data / "README.md").exists():
+                _run([py, "generate.py", "--preset", "detector", "--objects", *objects, "--out", data, "--seed", s,
+                      "--workers", str(a.workers), "--no-previews", *short], log)
+            if not (ds / "splits.json").exists():
+                _run([py, "-m", "evgrasp.dataset", "build", data / "episodes", ds, "--seed", s, "--workers",
+                      str(a.workers)], log)
+        todo = [n for n in sizes if not (out / "runs" / f"n{n}" / "finished.json").exists()]
+        train = [[py, "-m", "evgrasp.detect.train", out / "pool_ds", "--out", out / "runs" / f"n{n}", "--split", "all",
+                  "--max-train-objects", str(n), "--source", "gt", "--max-minutes", str(a.minutes), "--seed", s,
+                  "--threads", "1", "--no-progress", "--resume"] for n in todo]
+        (out / "runs").mkdir(exist_ok=True)
+        side = 2 if a.workers >= 2 else 1
+        for i in range(0, len(train), side):
+            _run_parallel(train[i:i + side], [out / "runs" / f"train_n{n}.log" for n in todo[i:i + side]])
+        for n in sizes:
+            for t in TESTS:
+                ev = out / "eval" / f"n{n}_{t}"
+                if not (ev / "results.json").exists():
+                    _run([py, "-m", "evgrasp.detect.evaluate", out / "runs" / f"n{n}", out / f"{t}_ds", "--split", "all",
+                          "--source", "gt", "--out", ev], log)
+    except StageFailed as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    summary = collect(out, sizes)
+    write_outputs(out, summary, "python -m evgrasp.studies.scaling " + " ".join(argv if argv is not None else sys.argv[1:]))
+    print((out / "scaling.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))

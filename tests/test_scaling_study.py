@@ -1,0 +1,49 @@
+"""The scaling study (evgrasp.studies.scaling) end to end on a tiny pool: its tables are the evaluations' numbers,
+and a second call finds every stage done."""
+import json
+
+import pytest
+
+from evgrasp.studies import scaling
+
+ARGS = ["--sizes", "1,2", "--minutes", "0.05", "--test-generated", "1", "--families", "1", "--quick"]
+
+
+@pytest.mark.slow
+def test_scaling_study_tiny_pool(tmp_path, monkeypatch):
+    out = tmp_path / "sc"
+    assert scaling.main(["--out", str(out), *ARGS]) == 0
+    summary = json.loads((out / "scaling.json").read_text())
+    assert summary["sizes"] == [1, 2] and (out / "scaling.png").stat().st_size > 0
+    for t in scaling.TESTS:
+        for row in summary[t]:
+            n = row["n_objects"]
+            res = json.loads((out / "eval" / f"n{n}_{t}" / "results.json").read_text())["runs"][0]
+            src = res["by_source"]["gt"]
+            assert res["split"] == "all" and res["good_per_object"] == 6
+            assert row["detector"] == src["detector"]["accuracy"][0] and row["frames"] == src["detector"]["n_images"]
+            # the baselines that need training frames came from the run's own pool frames
+            assert res["baselines_trained_on"] == str(out / "pool_ds")
+            assert set(src["baselines"]) == {"mean_centre", "train_mean", "nearest_neighbour"}
+            run = json.loads((out / "runs" / f"n{n}" / "run.json").read_text())
+            assert run["max_train_objects"] == n and run["split"] == "all"
+    # the pool's first object alone, then its first two: a smaller pool is a prefix of a larger one
+    n1 = json.loads((out / "runs" / "n1" / "run.json").read_text())["n_train"]
+    n2 = json.loads((out / "runs" / "n2" / "run.json").read_text())["n_train"]
+    assert 0 < n1 < n2
+    md = (out / "scaling.md").read_text()
+    assert "**families**" in md and "**generated**" in md
+    # everything is done: a second call runs no stage and writes the same summary
+    monkeypatch.setattr(scaling, "_run", lambda *a: pytest.fail(f"stage rerun: {a}"))
+    monkeypatch.setattr(scaling, "_run_parallel", lambda *a: pytest.fail(f"stage rerun: {a}"))
+    assert scaling.main(["--out", str(out), *ARGS]) == 0
+    assert json.loads((out / "scaling.json").read_text()) == summary
+
+
+def test_scaling_study_test_sets_and_bad_sizes():
+    from sim.envs.objects import FAMILIES
+    sets = scaling.test_sets(3, 5)
+    assert sets["families"] == [f"{f}_00" for f in list(FAMILIES)[:3]]
+    assert sets["generated"] == [f"gen:{scaling.TEST_SEED0}-{scaling.TEST_SEED0 + 4}"]
+    with pytest.raises(ValueError, match="--sizes"):
+        scaling.main(["--sizes", "0,5"])
