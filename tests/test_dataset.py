@@ -614,6 +614,10 @@ def test_family_wise_split_holds_out_whole_families():
     from evgrasp.dataset.splits import object_family
     assert object_family("box_03") == "box" and object_family("cylinder_00", ("cylinder",)) == "cylinder"
     assert object_family("my_mug") == "my_mug" and object_family("mug_01", ("box",)) == "mug_01"
+    # family names with an underscore, as the library has them
+    assert object_family("glue_gun_03") == "glue_gun" and object_family("l_shape_00") == "l_shape"
+    from sim.envs.objects import FAMILIES, OBJECT_NAMES
+    assert {object_family(n) for n in OBJECT_NAMES} == set(FAMILIES)
     names = np.array([f"{fam}_{i:02d}" for fam in ("box", "cylinder", "cup", "bowl") for i in range(3)] * 4)
     fams = [object_family(n, ("box", "cylinder", "cup", "bowl")) for n in names]
     sp = make_splits(names, k=3, seed=1, families=fams)["family_wise"]

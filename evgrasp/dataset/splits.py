@@ -25,7 +25,7 @@ STORED_SPLITS = ("image_wise", "image_wise_blocked", "object_wise", "family_wise
 GUARD_US = 20_000  # phase gap between any test and training window of image_wise_blocked: one 20 ms frame
 
 # The twin's object families (sim.envs.objects.FAMILIES); their objects are named f"{family}_{i:02d}".
-_FAMILY_NAME = re.compile(r"^(?P<family>[a-z]+)_\d{2}$")
+_FAMILY_NAME = re.compile(r"^(?P<family>[a-z][a-z_]*)_\d{2}$")  # glue_gun_03 -> glue_gun
 
 
 def object_family(name: str, families=None) -> str:
