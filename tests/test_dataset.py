@@ -589,7 +589,8 @@ def test_blocked_split_leaves_no_test_frame_near_a_training_frame_in_phase(built
     # the paper's splits are unchanged by the new ones: the same folds as make_splits of the objects alone
     with h5py.File(out / "dataset.h5", "r") as f:
         objects = f["frames/object"][()]
-    plain = make_splits(objects, k=3, seed=0)
+        names = [o.decode() if isinstance(o, bytes) else o for o in f["objects"][()]]
+    plain = make_splits(objects, k=3, seed=0, object_names=names)
     assert sp["image_wise"] == plain["image_wise"] and sp["object_wise"] == plain["object_wise"]
 
 
