@@ -435,6 +435,9 @@ def test_evaluate_on_a_dataset_without_ground_truth(tiny_dataset, overfit_run, t
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "against the `tracked` annotations" in r.stdout
+    # with both sources the tables default to the exact labels
+    r = subprocess.run(cmd[:4] + [str(tiny_dataset), "--out", str(tmp_path / "e_both")], capture_output=True, text=True)
+    assert r.returncode == 0 and "against the `gt` annotations" in r.stdout, r.stderr
     # the same numbers as the full dataset's gt tables: the labels are the same
     full = evaluate(run, tiny_dataset, tmp_path / "e_full", source="gt")["runs"][0]["by_source"]["gt"]
     rec = json.loads((tmp_path / "e" / "results.json").read_text())["runs"][0]["by_source"]

@@ -244,7 +244,7 @@ def plot_detections(frames, gts, dets, titles, path, multi_threshold=0.3, max_mu
 def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all_frames=False,
              n_figure=5, timing=False, seed=0, score="grasp", good_per_object: int | None = HEADLINE_GOOD) -> dict:
     """Evaluate every run under ``run``; write results.json, tables.md, fig15.png to ``out``.
-    source: the tables' annotations, one the dataset has (None: the first of :data:`SOURCES` that it has).
+    source: the tables' annotations, one the dataset has (None: "gt" where it has exact labels, else "tracked").
     good_per_object: the headline's label density (:func:`evaluate_run`); the tables give every label beside it."""
     if source is not None and source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
@@ -252,8 +252,8 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
         raise ValueError(f"split must be one of {EVAL_SPLITS}, got {split!r}")
     runs = find_runs(run)
     info = read_info(dataset_dir)
-    if source is None and info.sources:
-        source = info.sources[0]
+    if source is None and info.sources:  # exact labels where the dataset has them, else its tracked ones
+        source = "gt" if "gt" in info.sources else info.sources[0]
     if source not in info.sources:
         raise ValueError(f"{dataset_dir} has no '{source}' annotations; choose --source from {info.sources}")
     out = Path(out) if out else (Path(run) if Path(run).is_dir() else Path(run).parent) / "eval"
