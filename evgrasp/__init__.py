@@ -1,5 +1,5 @@
 """evgrasp: a MuJoCo digital twin of a neuromorphic grasping rig and its event-stream dataset pipeline."""
-__version__ = "0.4.0"
+__version__ = "0.4.1"
 
 from evgrasp.emulator import DVSEmulator, DVSParams
 

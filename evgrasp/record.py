@@ -30,7 +30,7 @@ import evgrasp
 from evgrasp.emulator import DVSEmulator, DVSParams
 from evgrasp.events import concat_events
 from evgrasp.io import EpisodeWriter
-from evgrasp.seeding import identity_seed
+from evgrasp.seeding import identity_seed, library_versions
 
 __all__ = ["SamplingParams", "episode_seed", "scene_cuts", "pixel_for", "stream_events", "record_episode"]
 
@@ -331,6 +331,7 @@ def record_episode(rig, path, *, seed: int, dvs: DVSParams | None = None, sampli
         "config": {"rig": rig.config_dict(), "dvs": dataclasses.asdict(dvs), "sampling": dataclasses.asdict(sampling)},
         "seed": int(seed),
         "evgrasp_version": evgrasp.__version__,
+        "library_versions": library_versions(),
         "object": facts.object_name,
         **(attrs or {}),
     }

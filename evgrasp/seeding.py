@@ -4,10 +4,15 @@ changes between processes)."""
 from __future__ import annotations
 
 import zlib
+from importlib import metadata
 
 import numpy as np
 
-__all__ = ["identity_seed"]
+__all__ = ["identity_seed", "library_versions"]
+
+# The libraries whose output enters an episode's bytes: the same seed gives the same bytes only under the
+# same versions of these (manifold3d's booleans mesh the tool objects; MuJoCo renders and steps the scene).
+BYTE_LIBRARIES = ("mujoco", "numpy", "numba", "manifold3d", "trimesh", "opencv-python-headless", "scipy")
 
 
 def identity_seed(*keys) -> np.random.SeedSequence:
@@ -21,3 +26,14 @@ def identity_seed(*keys) -> np.random.SeedSequence:
         else:
             raise ValueError(f"seed keys must be ints or strings, got {k!r} ({type(k).__name__})")
     return np.random.SeedSequence(entropy)
+
+
+def library_versions() -> dict[str, str]:
+    """Installed versions of BYTE_LIBRARIES ("absent" where one is not installed)."""
+    out = {}
+    for name in BYTE_LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out

@@ -58,7 +58,10 @@ def _vertex_sha(name):
 
 @pytest.mark.parametrize("name", sorted(V02_VERTEX_SHA256))
 def test_existing_names_keep_their_meshes(name):
-    assert _vertex_sha(name) == V02_VERTEX_SHA256[name]
+    """The booleans of the tool objects are manifold3d's: its 4.0 release meshes them differently (hence the
+    pin in pyproject.toml), so a failure here names the installed version."""
+    from evgrasp.seeding import library_versions
+    assert _vertex_sha(name) == V02_VERTEX_SHA256[name], library_versions()["manifold3d"]
 
 
 @pytest.mark.parametrize("family", TOOL_FAMILIES)

@@ -56,6 +56,9 @@ def test_ideal_sensor_fires_at_the_exact_blink_edges(static_rig, tmp_path):
     assert st["events"] > 0
     with EpisodeFile(tmp_path / "e.h5") as f:
         assert f.attrs["object"] == static_rig.config.object_name and f.steps[0].name == "led_good"
+        from importlib import metadata
+        libs = f.attrs["library_versions"]  # what the bytes depend on, read back independently
+        assert libs["manifold3d"] == metadata.version("manifold3d") and libs["mujoco"] == metadata.version("mujoco")
         s = f.step("led_good")
         ev = f.events(s.t_start_us + 1, s.t_end_us - 1)  # the LEDs are placed and removed at the bounds
         k_mid = (s.t_start_us + s.t_end_us) // 2000
