@@ -502,3 +502,27 @@ def test_textures_are_prefiltered_to_the_pixel_footprint_and_sampled_bilinearly(
     GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
     assert filters == {Table.TEXTURE: GL.GL_LINEAR, SceneObject.TEXTURE: GL.GL_LINEAR,
                        "floor_grid": GL.GL_LINEAR_MIPMAP_LINEAR}
+
+
+def test_camera_sized_wrist_buffer_renders_what_the_full_buffer_renders():
+    """The wrist renderer's off-screen buffer is the camera's size: its frames equal mujoco.Renderer.render()
+    on the model's full 640 x 480 buffer (built here the same way), and the model keeps its buffer size, so a
+    larger figure still renders."""
+    import sim.envs.rig as rig_mod
+    from sim.envs.parts import SceneObject, Table, sample_bilinearly
+
+    rig = GraspRig(RigConfig.smoke(object_name="hammer_00"), seed=1)  # the realistic default: textures, LED light
+    g, q = rig.model.vis.global_, rig.model.vis.quality
+    s = next(s for s in rig.steps if s.leds == "good")
+    rig._render(s.t_start_us, "rgb")
+    assert (g.offwidth, g.offheight) == (640, 480) and rig._get_renderer()._mjr_context.offWidth == rig.camera.width
+    stacks, q.numstacks = q.numstacks, rig_mod.WRIST_NUMSTACKS
+    ref = mujoco.Renderer(rig.model, height=rig.camera.height, width=rig.camera.width)
+    q.numstacks = stacks
+    sample_bilinearly(ref, (Table.TEXTURE, SceneObject.TEXTURE))
+    for t in np.linspace(s.t_start_us + 1000, s.t_end_us - 1000, 6).astype(np.int64):
+        img = rig._render(int(t), "rgb")
+        ref.update_scene(rig.data, camera=rig.arm.cam_id, scene_option=rig._opt)
+        np.testing.assert_array_equal(img, ref.render())
+    ref.close()
+    assert rig.render_outside(s.t_start_us, width=320, height=240).shape == (240, 320, 3)

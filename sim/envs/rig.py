@@ -483,9 +483,13 @@ class GraspRig:
     def _get_renderer(self):
         if self._renderer is None:
             # The LEDs are the only primitives the wrist camera sees: cylinders need no stacks along their
-            # axis, and 16 of them cost ~0.4 ms per frame in llvmpipe for identical images (tested).
-            q = self.model.vis.quality
+            # axis, and 16 of them cost ~0.4 ms per frame in llvmpipe for identical images (tested).  Its
+            # off-screen buffer is the camera's size, not the model's (640 x 480 for figures): each frame
+            # clears the whole buffer, so the smaller one saves ~10 % of a frame, for identical images (tested).
+            q, g = self.model.vis.quality, self.model.vis.global_
             stacks, q.numstacks = q.numstacks, WRIST_NUMSTACKS
+            size = g.offwidth, g.offheight
+            g.offwidth, g.offheight = self.camera.width, self.camera.height
             try:
                 self._renderer = mujoco.Renderer(self.model, height=self.camera.height, width=self.camera.width)
             except Exception as e:  # noqa: BLE001 - every GL failure has the same fix
@@ -496,6 +500,7 @@ class GraspRig:
                 ) from None
             finally:
                 q.numstacks = stacks
+                g.offwidth, g.offheight = size
             sample_bilinearly(self._renderer, (Table.TEXTURE, SceneObject.TEXTURE))
             self._opt = mujoco.MjvOption()
         return self._renderer
