@@ -9,9 +9,12 @@ unfinished tasks resubmitted; Ray: task retries), at most ``max_attempts`` times
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.managers
 import os
 import queue as queue_mod
+import signal
 import socket
+import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
@@ -54,6 +57,20 @@ def run_tasks(fn, tasks, *, workers: int = 1, ray_address: str | None = None, on
 
 # -- local processes ------------------------------------------------------------------------------------
 
+def _die_with_parent(parent_pid: int) -> None:
+    """Initializer of every local worker and of the progress queue's manager: on Linux the kernel ends the
+    process when the run that started it dies (killed, not interrupted), so that no orphan goes on recording
+    an episode nobody waits for, beside the resumed run; elsewhere nothing."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            return
+    if os.getppid() != parent_pid:  # the run died before the line above
+        os._exit(1)
+
+
 def _report(q, index: int, units) -> None:
     q.put((index, units))
 
@@ -74,7 +91,9 @@ def _drain(q, advance, done_units: dict) -> None:
 
 def _run_processes(fn, tasks, workers, on_result, advance, max_attempts) -> None:
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked GL contexts or numba state
-    manager = ctx.Manager()
+    guard = dict(initializer=_die_with_parent, initargs=(os.getpid(),))
+    manager = mp.managers.SyncManager(ctx=ctx)
+    manager.start(**guard)
     q = manager.Queue()
     pending = list(range(len(tasks)))
     attempts = [0] * len(tasks)
@@ -86,7 +105,7 @@ def _run_processes(fn, tasks, workers, on_result, advance, max_attempts) -> None
                     raise WorkerDiedError(f"task {tasks[i]!r} failed {max_attempts} times (its worker died each time)")
                 attempts[i] += 1
                 advance(-done_units.pop(i, 0))
-            pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, **guard)
             try:
                 futures = {pool.submit(_pool_call, fn, i, tasks[i], q): i for i in pending}
                 pending = []

@@ -37,3 +37,50 @@ def test_every_task_runs_once_and_progress_adds_up(workers):
 def test_a_failing_task_raises_its_error(workers):
     with pytest.raises(ValueError, match="negative task -3"):
         run_tasks(square, [1, -3, 2], workers=workers)
+
+
+def test_workers_end_when_the_run_is_killed(tmp_path):
+    """A run killed with SIGKILL (no clean-up in it) leaves no worker running: each worker writes its pid and
+    sleeps; once the parent is killed, every pid is gone within seconds."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    script = textwrap.dedent(f"""
+        import os, time
+        from evgrasp.distributed import run_tasks
+        def sleeper(task, progress):
+            open(os.path.join({str(tmp_path)!r}, f"pid{{task}}"), "w").write(str(os.getpid()))
+            time.sleep(120)
+        if __name__ == "__main__":
+            run_tasks(sleeper, [0, 1], workers=2)
+    """)
+    (tmp_path / "run.py").write_text(script)
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    proc = subprocess.Popen([sys.executable, str(tmp_path / "run.py")], cwd=tmp_path, env=env)
+    deadline = time.time() + 60
+    while len(list(tmp_path.glob("pid*"))) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    pids = [int(p.read_text()) for p in tmp_path.glob("pid*")]
+    assert len(pids) == 2 and proc.poll() is None
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        with open(f"/proc/{pid}/stat") as f:  # a zombie has ended
+            return f.read().split(")")[-1].split()[0] != "Z"
+
+    deadline = time.time() + 10
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    left = [p for p in pids if alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"workers {left} outlived their run"
