@@ -484,8 +484,8 @@ class GraspRig:
         if self._renderer is None:
             # The LEDs are the only primitives the wrist camera sees: cylinders need no stacks along their
             # axis, and 16 of them cost ~0.4 ms per frame in llvmpipe for identical images (tested).  Its
-            # off-screen buffer is the camera's size, not the model's (640 x 480 for figures): each frame
-            # clears the whole buffer, so the smaller one saves ~10 % of a frame, for identical images (tested).
+            # off-screen buffer is the camera's size, not the model's (640 x 480, for figures): llvmpipe takes
+            # 8-13 % less CPU per frame in it, for identical images (tested; docs/benchmarks.md).
             q, g = self.model.vis.quality, self.model.vis.global_
             stacks, q.numstacks = q.numstacks, WRIST_NUMSTACKS
             size = g.offwidth, g.offheight
