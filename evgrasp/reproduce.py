@@ -13,6 +13,7 @@ unless ``--redo STAGE``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shlex
@@ -22,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from evgrasp.distributed import _die_with_parent
 from evgrasp.io import write_text_atomic
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,9 +39,11 @@ def _run(cmd: list, log: Path) -> None:
     _run_parallel([cmd], [log])
 
 
-def _run_parallel(cmds: list, logs: list) -> None:
-    """Run commands side by side (one log each), wait for all; fail loudly naming the first that failed."""
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(ROOT)}
+def _run_parallel(cmds: list, logs: list, extra_env: dict | None = None) -> None:
+    """Run commands side by side (one log each), wait for all; fail loudly naming the first that failed.
+    The stages end with this process if it is killed (on Linux), so a resumed run finds no orphan at work."""
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(ROOT), **(extra_env or {})}
+    guard = functools.partial(_die_with_parent, os.getpid())
     procs = []
     for cmd, log in zip(cmds, logs):
         print("$ " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
@@ -47,7 +51,7 @@ def _run_parallel(cmds: list, logs: list) -> None:
         f.write("$ " + " ".join(map(str, cmd)) + "\n")
         f.flush()
         procs.append((cmd, log, f, subprocess.Popen([str(c) for c in cmd], cwd=ROOT, env=env, stdout=f,
-                                                    stderr=subprocess.STDOUT)))
+                                                    stderr=subprocess.STDOUT, preexec_fn=guard)))
     codes = [p.wait() for *_, p in procs]
     for (_, _, f, _) in procs:
         f.close()

@@ -347,6 +347,24 @@ def test_train_config_errors():
         TrainConfig(source="manual")
     with pytest.raises(ValueError):
         TrainConfig(lr=-1)
+    with pytest.raises(ValueError):
+        TrainConfig(warmup_budget_fraction=1.0)
+
+
+def test_time_limited_warm_up_ends_at_its_share_of_the_budget():
+    """A 10,000-step warm-up in a run whose budget ends after 1,000 steps: by steps alone it would never finish
+    (the whole run a ramp); the time share ends it at 5 % of the budget, and the cosine then reaches 1 % of lr."""
+    from evgrasp.detect.train import _lr_at
+    lr, warm, total = 0.01, 10_000, 100_000
+    assert _lr_at(0, total, warm, lr) == pytest.approx(lr / warm)  # no budget: the step ramp as before
+    assert _lr_at(4_999, total, warm, lr) == pytest.approx(lr / 2)
+    assert _lr_at(10, total, warm, lr, time_fraction=0.025) == pytest.approx(lr / 2)  # half way by time
+    assert _lr_at(50, total, warm, lr, time_fraction=0.05) == pytest.approx(lr)  # warm-up over at 5 %
+    # half way through the decay by time: 0.01 + 0.99 * (1 + cos(pi / 2)) / 2 of lr
+    assert _lr_at(500, total, warm, lr, time_fraction=0.525) == pytest.approx(lr * (0.01 + 0.99 * 0.5))
+    assert _lr_at(999, total, warm, lr, time_fraction=1.0) == pytest.approx(lr * 0.01)
+    # the steps still end the warm-up first when they are further along than the time
+    assert _lr_at(warm, total, warm, lr, time_fraction=0.01) == pytest.approx(lr)
 
 
 # ----------------------------------------------------------------------------- a second backbone

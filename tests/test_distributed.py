@@ -39,11 +39,35 @@ def test_a_failing_task_raises_its_error(workers):
         run_tasks(square, [1, -3, 2], workers=workers)
 
 
+def kill_and_list_survivors(proc, pids, wait_s: float = 10.0) -> list:
+    """SIGKILL ``proc``; the ``pids`` still running (not zombies) ``wait_s`` later, killed so none is left."""
+    import os
+    import signal
+    import time
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        with open(f"/proc/{pid}/stat") as f:  # a zombie has ended
+            return f.read().split(")")[-1].split()[0] != "Z"
+
+    deadline = time.time() + wait_s
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    left = [p for p in pids if alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    return left
+
+
 def test_workers_end_when_the_run_is_killed(tmp_path):
     """A run killed with SIGKILL (no clean-up in it) leaves no worker running: each worker writes its pid and
     sleeps; once the parent is killed, every pid is gone within seconds."""
     import os
-    import signal
     import subprocess
     import sys
     import textwrap
@@ -66,21 +90,5 @@ def test_workers_end_when_the_run_is_killed(tmp_path):
         time.sleep(0.1)
     pids = [int(p.read_text()) for p in tmp_path.glob("pid*")]
     assert len(pids) == 2 and proc.poll() is None
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-
-    def alive(pid):
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        with open(f"/proc/{pid}/stat") as f:  # a zombie has ended
-            return f.read().split(")")[-1].split()[0] != "Z"
-
-    deadline = time.time() + 10
-    while any(alive(p) for p in pids) and time.time() < deadline:
-        time.sleep(0.1)
-    left = [p for p in pids if alive(p)]
-    for p in left:
-        os.kill(p, signal.SIGKILL)
+    left = kill_and_list_survivors(proc, pids)
     assert not left, f"workers {left} outlived their run"

@@ -60,6 +60,7 @@ class TrainConfig:
     alpha: float = 1.0
     clip_grad_norm: float = 10.0  # 0 = off; guards the first steps of training from scratch
     max_minutes: float = 0.0  # > 0: stop at the step that passes this wall time; the lr decay follows it
+    warmup_budget_fraction: float = 0.05  # with max_minutes: the warm-up also ends at this share of the time
     bf16: bool = False  # bfloat16 autocast of the network (fp32 weights and loss): ~2x faster on AMX/AVX512-BF16 CPUs
 
     def __post_init__(self):
@@ -74,6 +75,8 @@ class TrainConfig:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if not 0 < self.match_threshold < 1:
             raise ValueError(f"match_threshold must be in (0, 1), got {self.match_threshold}")
+        if not 0 < self.warmup_budget_fraction < 1:
+            raise ValueError(f"warmup_budget_fraction must be in (0, 1), got {self.warmup_budget_fraction}")
 
 
 TRAIN_PRESETS = {
@@ -91,12 +94,16 @@ def match_batch(boxes, labels, priors, threshold=0.5, variances=(0.1, 0.2)):
     return torch.stack([p[0] for p in pairs]), torch.stack([p[1] for p in pairs])
 
 
-def _lr_at(step: int, total: int, warmup: int, lr: float, time_fraction: float = 0.0) -> float:
-    """Linear warm-up, then cosine decay to 1 % of ``lr``; the decay follows whichever is further along,
-    the steps or the wall time (``time_fraction`` of --max-minutes), so a time-limited run still anneals."""
-    if step < warmup:
-        return lr * (step + 1) / warmup
-    f = max((step - warmup) / max(1, total - warmup), time_fraction)
+def _lr_at(step: int, total: int, warmup: int, lr: float, time_fraction: float = 0.0,
+           warmup_time_fraction: float = 0.05) -> float:
+    """Linear warm-up, then cosine decay to 1 % of ``lr``.  Both phases follow whichever is further along, the
+    steps or the wall time (``time_fraction`` of --max-minutes): the warm-up ends after ``warmup`` steps or at
+    ``warmup_time_fraction`` of the budget, so a time-limited run over a large pool still warms up and anneals."""
+    tw = min(max(warmup_time_fraction, 1e-9), 1.0)
+    w = max((step + 1) / max(1, warmup), time_fraction / tw)
+    if w < 1.0:
+        return lr * w
+    f = max((step - warmup) / max(1, total - warmup), (time_fraction - tw) / max(1e-9, 1.0 - tw), 0.0)
     return lr * (0.01 + 0.99 * 0.5 * (1 + np.cos(np.pi * min(1.0, f))))
 
 
@@ -224,7 +231,8 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
                 out_of_time = True
                 break
             for g in opt.param_groups:
-                g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr, tf)
+                g["lr"] = _lr_at(step, total, tc.warmup_epochs * steps_per_epoch, tc.lr, tf,
+                                     tc.warmup_budget_fraction)
             loc_t, conf_t = match_batch(boxes, labels, priors, tc.match_threshold, detector.variances)
             x = x.to(device, memory_format=torch.channels_last)
             with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=tc.bf16):

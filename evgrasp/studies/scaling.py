@@ -152,15 +152,17 @@ def main(argv=None) -> int:
                   "--max-train-objects", str(n), "--source", "gt", "--max-minutes", str(a.minutes), "--seed", s,
                   "--threads", "1", "--no-progress", "--resume"] for n in todo]
         (out / "runs").mkdir(exist_ok=True)
+        (out / "eval").mkdir(exist_ok=True)
         side = 2 if a.workers >= 2 else 1
         for i in range(0, len(train), side):
             _run_parallel(train[i:i + side], [out / "runs" / f"train_n{n}.log" for n in todo[i:i + side]])
-        for n in sizes:
-            for t in TESTS:
-                ev = out / "eval" / f"n{n}_{t}"
-                if not (ev / "results.json").exists():
-                    _run([py, "-m", "evgrasp.detect.evaluate", out / "runs" / f"n{n}", out / f"{t}_ds", "--split", "all",
-                          "--source", "gt", "--out", ev], log)
+        evals = [(n, t) for n in sizes for t in TESTS
+                 if not (out / "eval" / f"n{n}_{t}" / "results.json").exists()]
+        for i in range(0, len(evals), side):  # side by side on one thread each, like the trainings
+            _run_parallel([[py, "-m", "evgrasp.detect.evaluate", out / "runs" / f"n{n}", out / f"{t}_ds", "--split",
+                            "all", "--source", "gt", "--out", out / "eval" / f"n{n}_{t}"] for n, t in evals[i:i + side]],
+                          [out / "eval" / f"n{n}_{t}.log" for n, t in evals[i:i + side]],
+                          extra_env={"OMP_NUM_THREADS": "1"} if side > 1 else None)
     except StageFailed as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
