@@ -281,6 +281,17 @@ def test_bad_config_one_line_error(kw, what):
     assert what in str(e.value) and "\n" not in str(e.value)
 
 
+def test_one_period_per_step_only_without_led_steps():
+    """The LED steps' synchronisation (eq. 1) needs two periods each; object-only protocols may record one,
+    and the episode is then half as long: two steps of one 2 s period plus the gap between them."""
+    one, two = RigConfig.detector(periods_per_step=1), RigConfig.detector()
+    assert two.duration_us - one.duration_us == 2 * int(round(one.motion_period_s * 1e6))
+    with pytest.raises(ValueError, match="LED steps"):
+        RigConfig(periods_per_step=1)
+    with pytest.raises(ValueError, match=">= 1"):
+        RigConfig.detector(periods_per_step=0)
+
+
 def test_zero_resolution_one_line_error():
     with pytest.raises(ValueError) as e:
         RigConfig(camera=dataclasses.replace(DAVIS240, width=0))

@@ -112,8 +112,6 @@ class RigConfig:
                 raise ValueError(f"{f} must be positive, got {getattr(self, f)}")
         if not (0 <= self.tilt_deg < 45 and 0 <= self.yaw_deg < 90):
             raise ValueError(f"tilt_deg must be in [0, 45) and yaw_deg in [0, 90), got {self.tilt_deg}, {self.yaw_deg}")
-        if int(self.periods_per_step) != self.periods_per_step or self.periods_per_step < 2:
-            raise ValueError(f"periods_per_step must be an integer >= 2 (Section II-B), got {self.periods_per_step}")
         if self.led_clearance_m < 0:
             raise ValueError(f"led_clearance_m must be >= 0, got {self.led_clearance_m}")
         if not 0 <= self.led_min_visible <= 1:
@@ -142,6 +140,12 @@ class RigConfig:
             raise ValueError(f"protocol_steps must be distinct names of {', '.join(STEP_NAMES)} in that order, "
                              f"got {self.protocol_steps}")
         object.__setattr__(self, "protocol_steps", steps)
+        # Section II-B: each step lasts >= 2 periods, which the synchronisation of the LED steps (eq. 1) needs;
+        # an object-only protocol labelled from ground truth (the detector preset) may record one period per lighting.
+        least = 2 if any(n.startswith("led_") for n in steps) else 1
+        if int(self.periods_per_step) != self.periods_per_step or self.periods_per_step < least:
+            why = " when the protocol has LED steps (Section II-B, eq. 1)" if least == 2 else ""
+            raise ValueError(f"periods_per_step must be an integer >= {least}{why}, got {self.periods_per_step}")
 
     @property
     def duration_us(self) -> int:
