@@ -27,6 +27,11 @@ def test_scaling_study_tiny_pool(tmp_path, monkeypatch):
             assert set(src["baselines"]) == {"mean_centre", "train_mean", "nearest_neighbour"}
             run = json.loads((out / "runs" / f"n{n}" / "run.json").read_text())
             assert run["max_train_objects"] == n and run["split"] == "all"
+            # epochs: the frames the run learnt from (history.csv) over its training frames
+            hist = (out / "runs" / f"n{n}" / "history.csv").read_text().splitlines()
+            col = hist[0].split(",").index("frames")
+            seen = sum(int(line.split(",")[col]) for line in hist[1:])
+            assert row["epochs"] == round(seen / run["n_train"], 2) and row["n_train_frames"] == run["n_train"]
     # the pool's first object alone, then its first two: a smaller pool is a prefix of a larger one
     n1 = json.loads((out / "runs" / "n1" / "run.json").read_text())["n_train"]
     n2 = json.loads((out / "runs" / "n2" / "run.json").read_text())["n_train"]

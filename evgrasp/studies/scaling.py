@@ -21,6 +21,7 @@ exists); the same seed gives the same episodes, datasets and splits whatever the
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 from pathlib import Path
@@ -57,6 +58,14 @@ def _headline(res: dict) -> dict:
     return row
 
 
+def _epochs_seen(run_dir: Path, n_train: int) -> float:
+    """Passes over the training frames a run made, the last one partial where the budget ended it
+    (history.csv's frames per epoch over the training set's size)."""
+    with open(run_dir / "history.csv") as f:
+        seen = sum(int(r["frames"]) for r in csv.DictReader(f))
+    return round(seen / max(1, n_train), 2)
+
+
 def collect(out: Path, sizes) -> dict:
     """{"sizes": [...], "families": [row per size], "generated": [...]} from OUT/eval/n<N>_<test>/results.json."""
     rows = {t: [] for t in TESTS}
@@ -64,8 +73,8 @@ def collect(out: Path, sizes) -> dict:
         for t in TESTS:
             res = json.loads((out / "eval" / f"n{n}_{t}" / "results.json").read_text())
             fin = json.loads((out / "runs" / f"n{n}" / "finished.json").read_text())
-            rows[t].append({"n_objects": int(n), "epochs": fin.get("epochs_done"), "minutes": fin.get("minutes"),
-                            "n_train_frames": fin.get("n_train"), **_headline(res)})
+            rows[t].append({"n_objects": int(n), "epochs": _epochs_seen(out / "runs" / f"n{n}", fin["n_train"]),
+                            "minutes": fin.get("minutes"), "n_train_frames": fin.get("n_train"), **_headline(res)})
     return {"sizes": [int(n) for n in sizes], **rows}
 
 
@@ -78,10 +87,11 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
     L = [f"Produced by `{command}`. Top-1 at (25 %, 30°) against exact labels at the headline label density, "
          "% [95 % interval]; baselines on the same frames.", ""]
     for t in TESTS:
-        L += [f"**{t}**", "", "| training objects | frames | epochs | detector | mean_centre | train_mean | "
-              "nearest_neighbour | margin over the best |", "|---|---|---|---|---|---|---|---|"]
+        L += [f"**{t}**", "", "| training objects | training frames | epochs | test frames | detector | mean_centre | "
+              "train_mean | nearest_neighbour | margin over the best |", "|---|---|---|---|---|---|---|---|---|"]
         for r in summary[t]:
-            L.append(f"| {r['n_objects']} | {r['frames']} | {r['epochs']} | {pct(r['detector'], r['detector_ci95'])} | "
+            L.append(f"| {r['n_objects']} | {r['n_train_frames']} | {r['epochs']:.2f} | {r['frames']} | "
+                     f"{pct(r['detector'], r['detector_ci95'])} | "
                      f"{pct(r.get('mean_centre'))} | {pct(r.get('train_mean'))} | {pct(r.get('nearest_neighbour'))} | "
                      f"{100 * r['margin']:+.1f} |")
         L.append("")
