@@ -57,7 +57,7 @@ def run_tasks(fn, tasks, *, workers: int = 1, ray_address: str | None = None, on
 
 # -- local processes ------------------------------------------------------------------------------------
 
-def _die_with_parent(parent_pid: int) -> None:
+def die_with_parent(parent_pid: int) -> None:
     """Initializer of every local worker and of the progress queue's manager: on Linux the kernel ends the
     process when the run that started it dies (killed, not interrupted), so that no orphan goes on recording
     an episode nobody waits for, beside the resumed run; elsewhere nothing."""
@@ -91,7 +91,7 @@ def _drain(q, advance, done_units: dict) -> None:
 
 def _run_processes(fn, tasks, workers, on_result, advance, max_attempts) -> None:
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked GL contexts or numba state
-    guard = dict(initializer=_die_with_parent, initargs=(os.getpid(),))
+    guard = dict(initializer=die_with_parent, initargs=(os.getpid(),))
     manager = mp.managers.SyncManager(ctx=ctx)
     manager.start(**guard)
     q = manager.Queue()

@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from evgrasp.distributed import _die_with_parent
+from evgrasp.distributed import die_with_parent
 from evgrasp.io import write_text_atomic
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,7 +43,7 @@ def _run_parallel(cmds: list, logs: list, extra_env: dict | None = None) -> None
     """Run commands side by side (one log each), wait for all; fail loudly naming the first that failed.
     The stages end with this process if it is killed (on Linux), so a resumed run finds no orphan at work."""
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(ROOT), **(extra_env or {})}
-    guard = functools.partial(_die_with_parent, os.getpid())
+    guard = functools.partial(die_with_parent, os.getpid())
     procs = []
     for cmd, log in zip(cmds, logs):
         print("$ " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)

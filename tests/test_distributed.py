@@ -39,11 +39,17 @@ def test_a_failing_task_raises_its_error(workers):
         run_tasks(square, [1, -3, 2], workers=workers)
 
 
-def kill_and_list_survivors(proc, pids, wait_s: float = 10.0) -> list:
-    """SIGKILL ``proc``; the ``pids`` still running (not zombies) ``wait_s`` later, killed so none is left."""
+def kill_and_list_survivors(proc, pid_dir, n: int, wait_s: float = 10.0) -> list:
+    """Wait for ``n`` pid* files in ``pid_dir`` (each holding a child's pid), SIGKILL ``proc``; the children still
+    running (not zombies) ``wait_s`` later, killed so none is left."""
     import os
     import signal
     import time
+    deadline = time.time() + 60
+    while sum(p.stat().st_size > 0 for p in pid_dir.glob("pid*")) < n and time.time() < deadline:
+        time.sleep(0.1)
+    pids = [int(p.read_text()) for p in pid_dir.glob("pid*")]
+    assert len(pids) == n and proc.poll() is None
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
 
@@ -71,7 +77,6 @@ def test_workers_end_when_the_run_is_killed(tmp_path):
     import subprocess
     import sys
     import textwrap
-    import time
 
     script = textwrap.dedent(f"""
         import os, time
@@ -85,10 +90,5 @@ def test_workers_end_when_the_run_is_killed(tmp_path):
     (tmp_path / "run.py").write_text(script)
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
     proc = subprocess.Popen([sys.executable, str(tmp_path / "run.py")], cwd=tmp_path, env=env)
-    deadline = time.time() + 60
-    while len(list(tmp_path.glob("pid*"))) < 2 and time.time() < deadline:
-        time.sleep(0.1)
-    pids = [int(p.read_text()) for p in tmp_path.glob("pid*")]
-    assert len(pids) == 2 and proc.poll() is None
-    left = kill_and_list_survivors(proc, pids)
+    left = kill_and_list_survivors(proc, tmp_path, 2)
     assert not left, f"workers {left} outlived their run"

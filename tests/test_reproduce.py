@@ -31,21 +31,16 @@ def test_stages_end_when_the_pipeline_is_killed(tmp_path):
     """A pipeline killed with SIGKILL leaves none of its stages running (a resumed run would race them)."""
     import subprocess
     import textwrap
-    import time
     from tests.test_distributed import kill_and_list_survivors
-    stage = f"import os, time; open(os.path.join({str(tmp_path)!r}, f'pid{{os.getpid()}}'), 'w'); time.sleep(120)"
+    stage = (f"import os, time; open(os.path.join({str(tmp_path)!r}, f'pid{{os.getpid()}}'), 'w').write(str(os.getpid())); "
+             "time.sleep(120)")
     (tmp_path / "run.py").write_text(textwrap.dedent(f"""
         import sys
         from evgrasp.reproduce import _run_parallel
         _run_parallel([[sys.executable, "-c", {stage!r}]] * 2, [{str(tmp_path / 'a.log')!r}, {str(tmp_path / 'b.log')!r}])
     """))
     proc = subprocess.Popen([sys.executable, str(tmp_path / "run.py")], cwd=ROOT)
-    deadline = time.time() + 60
-    while len(list(tmp_path.glob("pid*"))) < 2 and time.time() < deadline:
-        time.sleep(0.1)
-    pids = [int(p.name[3:]) for p in tmp_path.glob("pid*")]
-    assert len(pids) == 2 and proc.poll() is None
-    assert not kill_and_list_survivors(proc, pids), "stages outlived their pipeline"
+    assert not kill_and_list_survivors(proc, tmp_path, 2), "stages outlived their pipeline"
 
 
 def test_report_goes_into_the_work_folder_unless_asked(tmp_path):

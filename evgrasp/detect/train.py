@@ -99,11 +99,11 @@ def _lr_at(step: int, total: int, warmup: int, lr: float, time_fraction: float =
     """Linear warm-up, then cosine decay to 1 % of ``lr``.  Both phases follow whichever is further along, the
     steps or the wall time (``time_fraction`` of --max-minutes): the warm-up ends after ``warmup`` steps or at
     ``warmup_time_fraction`` of the budget, so a time-limited run over a large pool still warms up and anneals."""
-    tw = min(max(warmup_time_fraction, 1e-9), 1.0)
+    tw = warmup_time_fraction  # in (0, 1), TrainConfig checks
     w = max((step + 1) / max(1, warmup), time_fraction / tw)
     if w < 1.0:
         return lr * w
-    f = max((step - warmup) / max(1, total - warmup), (time_fraction - tw) / max(1e-9, 1.0 - tw), 0.0)
+    f = max((step - warmup) / max(1, total - warmup), (time_fraction - tw) / (1.0 - tw), 0.0)
     return lr * (0.01 + 0.99 * 0.5 * (1 + np.cos(np.pi * min(1.0, f))))
 
 
