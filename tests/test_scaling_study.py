@@ -43,6 +43,22 @@ def test_scaling_study_tiny_pool(tmp_path, monkeypatch):
     monkeypatch.setattr(scaling, "_run_parallel", lambda *a: pytest.fail(f"stage rerun: {a}"))
     assert scaling.main(["--out", str(out), *ARGS]) == 0
     assert json.loads((out / "scaling.json").read_text()) == summary
+    monkeypatch.undo()
+    # a larger size grows the pool: only the new object is generated, the dataset is rebuilt over all three,
+    # and the finished sizes are neither retrained nor re-evaluated
+    manifest = json.loads((out / "pool" / "manifest.json").read_text())["episodes"]
+    stamps = {p: p.stat().st_mtime_ns for p in [*(out / "pool" / "episodes").iterdir(), *(out / "runs").glob("n*/*.pt"),
+                                               *(out / "eval").glob("n*_*/results.json")]}
+    assert scaling.main(["--out", str(out), *ARGS[2:], "--sizes", "1,2,3"]) == 0
+    grown = json.loads((out / "pool" / "manifest.json").read_text())["episodes"]
+    assert len(grown) == 3 and all(grown[k]["sha256"] == v["sha256"] for k, v in manifest.items())
+    assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
+    from evgrasp.dataset.format import DatasetFile
+    with DatasetFile(out / "pool_ds") as f:
+        assert set(f.episodes) == set(grown)
+    summary3 = json.loads((out / "scaling.json").read_text())
+    assert summary3["sizes"] == [1, 2, 3] and summary3["families"][:2] == summary["families"]
+    assert json.loads((out / "runs" / "n3" / "run.json").read_text())["n_train"] > n2
 
 
 def test_scaling_study_test_sets_and_bad_sizes():

@@ -47,6 +47,27 @@ def test_sets(n_families: int, n_generated: int) -> dict:
             "generated": [f"gen:{TEST_SEED0}-{TEST_SEED0 + n_generated - 1}"]}
 
 
+def _generated(data: Path, objects) -> bool:
+    """Whether DATA's finished generation (README.md written at the end) holds every object of ``objects``: a pool
+    grown by a larger ``--sizes`` generates only its new objects (episode seeds depend on the object, not on the
+    list), and its dataset is rebuilt."""
+    from sim.envs.objects import resolve_objects
+    if not (data / "README.md").exists():
+        return False
+    have = {e["object"] for e in json.loads((data / "manifest.json").read_text())["episodes"].values()}
+    return set(resolve_objects(list(objects))) <= have
+
+
+def _built(data: Path, ds: Path) -> bool:
+    """Whether DS is a finished build (splits.json written last) of every episode in DATA."""
+    if not (ds / "splits.json").exists():
+        return False
+    from evgrasp.dataset.format import DatasetFile
+    with DatasetFile(ds) as f:
+        have = set(f.episodes)
+    return have == set(json.loads((data / "manifest.json").read_text())["episodes"])
+
+
 def _headline(res: dict) -> dict:
     """One evaluation's (25 %, 30°) figures against exact labels: detector and baselines with 95 % intervals."""
     src = res["runs"][0]["by_source"]["gt"]
@@ -151,10 +172,10 @@ def main(argv=None) -> int:
     try:
         for name, objects in sets.items():  # generation and dataset build, each resumable
             data, ds = out / name, out / f"{name}_ds"
-            if not (data / "README.md").exists():
+            if not _generated(data, objects):
                 _run([py, "generate.py", "--preset", "detector", "--objects", *objects, "--out", data, "--seed", s,
                       "--workers", str(a.workers), "--no-previews", *short], log)
-            if not (ds / "splits.json").exists():
+            if not _built(data, ds):
                 _run([py, "-m", "evgrasp.dataset", "build", data / "episodes", ds, "--seed", s, "--workers",
                       str(a.workers)], log)
         todo = [n for n in sizes if not (out / "runs" / f"n{n}" / "finished.json").exists()]
