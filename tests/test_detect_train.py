@@ -126,6 +126,35 @@ def test_dataset_targets_are_reset_boxes(tiny_dataset):
     assert labels.tolist() == (np.floor(g[:, 4] / (180 / 19)).astype(int) + 1).tolist()
 
 
+def test_frames_read_from_the_file_are_the_frames_held_in_memory(tiny_dataset, tmp_path, monkeypatch):
+    """GraspFrames(frames="file") gives the items of frames="memory", augmented alike; "auto" reads from the file
+    when the frames take more than half the available memory; a training run learns the same weights either way."""
+    from evgrasp.detect import data
+    idx = [5, 2, 7, 0]
+    sets = {k: GraspFrames(tiny_dataset, idx, TINY.input_hw, 19, "gt", np.random.default_rng(3), frames=k)
+            for k in ("memory", "file")}
+    assert isinstance(sets["file"].frames, data.FileFrames) and isinstance(sets["memory"].frames, np.ndarray)
+    assert sets["file"].frames.shape == sets["memory"].frames.shape == (4, 180, 240, 3)
+    for i in range(len(idx)):
+        a, b = sets["memory"][i], sets["file"][i]
+        assert all(torch.equal(x, y) for x, y in zip(a, b))
+    frame_bytes = 180 * 240 * 3
+    monkeypatch.setattr(data, "memory_available_bytes", lambda: 2 * 4 * frame_bytes)
+    assert isinstance(GraspFrames(tiny_dataset, idx, TINY.input_hw, frames="auto").frames, np.ndarray)
+    monkeypatch.setattr(data, "memory_available_bytes", lambda: 2 * 4 * frame_bytes - 1)
+    assert isinstance(GraspFrames(tiny_dataset, idx, TINY.input_hw, frames="auto").frames, data.FileFrames)
+    with pytest.raises(ValueError, match="frames must be one of"):
+        GraspFrames(tiny_dataset, idx, TINY.input_hw, frames="disk")
+    torch.set_num_threads(1)
+    tc = TrainConfig(epochs=2, batch_size=4, lr=0.01, source="gt")
+    w = {}
+    for k in ("memory", "file"):
+        train(tiny_dataset, tmp_path / k, TINY, tc, split="image_wise", fold=0, seed=5, progress=False,
+              log=lambda s: None, plot_every=10**9, frames=k)
+        w[k] = torch.load(tmp_path / k / "last.pt", weights_only=False)["model"]
+    assert all(torch.equal(w["memory"][n], w["file"][n]) for n in w["memory"])
+
+
 def test_tiny_training_overfits(overfit_run, tiny_dataset):
     run, hist = overfit_run
     assert hist[-1]["loss"] < 0.5 * hist[0]["loss"]
@@ -460,6 +489,30 @@ def test_evaluate_on_a_dataset_without_ground_truth(tiny_dataset, overfit_run, t
     full = evaluate(run, tiny_dataset, tmp_path / "e_full", source="gt")["runs"][0]["by_source"]["gt"]
     rec = json.loads((tmp_path / "e" / "results.json").read_text())["runs"][0]["by_source"]
     assert list(rec) == ["tracked"] and rec["tracked"]["All"] == full["All"]
+
+
+def test_sources_without_a_label_are_not_scored(tiny_dataset, overfit_run, tmp_path):
+    """Object-only episodes (the detector preset) give tracked arrays without a label: evaluate scores gt alone,
+    says so, and refuses --source tracked with a one-line reason."""
+    from evgrasp.dataset.format import DatasetFile, read_splits, write_dataset, write_splits
+    from evgrasp.detect.data import labelled_sources
+    run, _ = overfit_run
+    with DatasetFile(tiny_dataset) as f:
+        fields = {k: f.frame_field(k) for k in ("t0_us", "t1_us", "lighting", "episode", "object")}
+        grasps = {f"gt/{n}": f.grasps("gt", n) for n in ("good", "bad", "multi", "multi_good")}
+        grasps.update({f"tracked/{n}": np.full_like(v, np.nan) if v.dtype.kind == "f" else np.zeros_like(v)
+                       for n, v in ((n, f.grasps("gt", n)) for n in ("good", "bad", "multi", "multi_good"))})
+        write_dataset(tmp_path / "obj", f.frames(np.arange(f.n_frames)), fields, grasps, episodes=f.episodes,
+                      objects=f.objects, sources=("tracked", "gt"))
+    write_splits(tmp_path / "obj", read_splits(tiny_dataset))
+    assert labelled_sources(tmp_path / "obj") == ("gt",) and labelled_sources(tiny_dataset) == ("tracked", "gt")
+    res = evaluate(run, tmp_path / "obj", tmp_path / "e")
+    assert list(res["runs"][0]["by_source"]) == ["gt"] and list(res["runs"][0]["by_source_all_labels"]) == ["gt"]
+    full = evaluate(run, tiny_dataset, tmp_path / "e_full", source="gt")["runs"][0]["by_source"]["gt"]
+    assert res["runs"][0]["by_source"]["gt"]["All"] == full["All"]
+    assert "The `tracked` annotations hold no label" in (tmp_path / "e" / "tables.md").read_text()
+    with pytest.raises(ValueError, match="without a single label"):
+        evaluate(run, tmp_path / "obj", tmp_path / "e2", source="tracked")
 
 
 def test_training_on_every_frame_of_the_first_objects(tiny_dataset, tmp_path):

@@ -6,7 +6,8 @@ import pytest
 
 from evgrasp.studies import scaling
 
-ARGS = ["--sizes", "1,2", "--minutes", "0.05", "--test-generated", "1", "--families", "1", "--quick"]
+ARGS = ["--sizes", "1,2", "--minutes", "0.05", "--test-generated", "1", "--families", "1", "--quick",
+        "--replicates", "1:1"]
 
 
 @pytest.mark.slow
@@ -32,12 +33,21 @@ def test_scaling_study_tiny_pool(tmp_path, monkeypatch):
             col = hist[0].split(",").index("frames")
             seen = sum(int(line.split(",")[col]) for line in hist[1:])
             assert row["epochs"] == round(seen / run["n_train"], 2) and row["n_train_frames"] == run["n_train"]
+            # size 1 has a replicate from the next training seed, on the same frames, evaluated the same way
+            reps = row.get("replicates", [])
+            assert len(reps) == (1 if n == 1 else 0)
+            for rep in reps:
+                res = json.loads((out / "eval" / f"n{n}_s1_{t}" / "results.json").read_text())["runs"][0]
+                assert rep["detector"] == res["by_source"]["gt"]["detector"]["accuracy"][0]
+                r1 = json.loads((out / "runs" / f"n{n}_s1" / "run.json").read_text())
+                assert (r1["seed"], r1["n_train"]) == (run["seed"] + 1, run["n_train"])
     # the pool's first object alone, then its first two: a smaller pool is a prefix of a larger one
     n1 = json.loads((out / "runs" / "n1" / "run.json").read_text())["n_train"]
     n2 = json.loads((out / "runs" / "n2" / "run.json").read_text())["n_train"]
     assert 0 < n1 < n2
     md = (out / "scaling.md").read_text()
-    assert "**families**" in md and "**generated**" in md
+    assert "**families**" in md and "**generated**" in md and "| 1 (seed +1) |" in md
+    assert "families, 1 objects, one run per training seed" in md
     # everything is done: a second call runs no stage and writes the same summary
     monkeypatch.setattr(scaling, "_run", lambda *a: pytest.fail(f"stage rerun: {a}"))
     monkeypatch.setattr(scaling, "_run_parallel", lambda *a: pytest.fail(f"stage rerun: {a}"))
@@ -49,7 +59,7 @@ def test_scaling_study_tiny_pool(tmp_path, monkeypatch):
     manifest = json.loads((out / "pool" / "manifest.json").read_text())["episodes"]
     stamps = {p: p.stat().st_mtime_ns for p in [*(out / "pool" / "episodes").iterdir(), *(out / "runs").glob("n*/*.pt"),
                                                *(out / "eval").glob("n*_*/results.json")]}
-    assert scaling.main(["--out", str(out), *ARGS[2:], "--sizes", "1,2,3"]) == 0
+    assert scaling.main(["--out", str(out), *ARGS[2:], "--sizes", "1,2,3"]) == 0  # --replicates 1:1 as before
     grown = json.loads((out / "pool" / "manifest.json").read_text())["episodes"]
     assert len(grown) == 3 and all(grown[k]["sha256"] == v["sha256"] for k, v in manifest.items())
     assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
@@ -68,3 +78,8 @@ def test_scaling_study_test_sets_and_bad_sizes():
     assert sets["generated"] == [f"gen:{scaling.TEST_SEED0}-{scaling.TEST_SEED0 + 4}"]
     with pytest.raises(ValueError, match="--sizes"):
         scaling.main(["--sizes", "0,5"])
+    assert scaling.parse_replicates("20:1, 91:2", [20, 91]) == {20: 1, 91: 2} and scaling.parse_replicates("", [5]) == {}
+    assert [scaling.run_name(20), scaling.run_name(20, 2)] == ["n20", "n20_s2"]
+    for bad in ("20", "30:1", "20:0", "20:x"):
+        with pytest.raises(ValueError, match="--replicates takes SIZE:COUNT"):
+            scaling.parse_replicates(bad, [20, 91])

@@ -214,6 +214,11 @@ class DatasetFile:
         return int(self._file()["frames/merged"].shape[2])
 
     @property
+    def frame_shape(self) -> tuple:
+        """(H, W, C) of a merged frame."""
+        return tuple(int(n) for n in self._file()["frames/merged"].shape[1:])
+
+    @property
     def channels(self) -> tuple:
         """The merged frame's channels, in order: encoding names (:data:`evgrasp.encode.ENCODINGS`)."""
         ch = self._file().attrs.get("channels")

@@ -7,6 +7,7 @@ a split = its test frames.  The positives of a frame are :func:`evgrasp.dataset.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,8 +22,8 @@ from evgrasp.markers import corners_to_grasp
 from .box_utils import grasps_to_targets
 
 __all__ = ["SPLITS", "EVAL_SPLITS", "SOURCES", "DatasetInfo", "read_info", "split_indices", "training_frames",
-           "positive_corners",
-           "read_positives", "complete_mask", "read_frames", "augment", "frame_to_tensor", "GraspFrames", "collate"]
+           "positive_corners", "read_positives", "labelled_sources", "complete_mask", "read_frames", "FileFrames",
+           "FRAMES", "augment", "frame_to_tensor", "GraspFrames", "collate"]
 
 SPLITS = STORED_SPLITS  # the folds of splits.json (evgrasp.dataset.splits)
 EVAL_SPLITS = SPLITS + ("all",)  # "all": every frame is a test frame (a dataset the run never saw)
@@ -100,6 +101,14 @@ def read_positives(dataset_dir, indices, source: str = "tracked", max_multi: int
         return f.positives(source, indices, max_multi)
 
 
+def labelled_sources(dataset_dir) -> tuple:
+    """The annotation sources of a dataset with at least one labelled good grasp (a dataset of object-only
+    episodes, the detector preset's, has tracked arrays without a label in them)."""
+    with DatasetFile(dataset_dir) as f:
+        return tuple(s for s in f.sources if np.isfinite(f.grasps(s, "good")).all(axis=(1, 2)).any()
+                     or f.grasps(s, "multi_good").any())
+
+
 def complete_mask(dataset_dir, indices, source: str = "tracked") -> np.ndarray:
     """(K,) bool: frames ``indices`` whose ``source`` labels hold all of their object's good grasps.
 
@@ -118,6 +127,38 @@ def read_frames(dataset_dir, indices) -> np.ndarray:
     """(K, H, W, C) uint8 merged frames for ``indices`` (any order)."""
     with DatasetFile(dataset_dir) as f:
         return f.frames(indices)
+
+
+def memory_available_bytes() -> int:
+    """The memory the system can give without swapping (/proc/meminfo's MemAvailable; free pages elsewhere)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+class FileFrames:
+    """The frames ``indices`` of a dataset, read from its file one at a time when indexed (one compressed chunk
+    each, about 1 ms): a training set larger than memory.  Indexes like the (K, H, W, C) array of
+    :func:`read_frames`, with the same values."""
+
+    def __init__(self, dataset_dir, indices):
+        self._file = DatasetFile(dataset_dir)
+        self.indices = np.asarray(indices, dtype=np.int64)
+        self.shape = (len(self.indices),) + self._file.frame_shape
+
+    def __len__(self):
+        return len(self.indices)
+
+    def __getitem__(self, i) -> np.ndarray:
+        return self._file.frame(int(self.indices[i]))
+
+
+FRAMES = ("auto", "memory", "file")  # where GraspFrames keeps its frames
 
 
 def augment(frame: np.ndarray, corners: np.ndarray, rng: np.random.Generator, max_rot_deg: float = 180.0,
@@ -162,16 +203,27 @@ def frame_to_tensor(frames: np.ndarray, input_hw) -> torch.Tensor:
 
 
 class GraspFrames(torch.utils.data.Dataset):
-    """Frames + good grasps of a dataset folder, held in memory.
+    """Frames + good grasps of a dataset folder.
 
     item -> (image (C, h, w) float32, boxes (G, 4) float32 normalised point form, labels (G,) int64),
     after the ground-truth preprocessing of Section V-A.  ``rng``: a numpy Generator turns augmentation on.
+    frames: "memory" reads every frame at once (:func:`read_frames`), "file" reads each when asked
+    (:class:`FileFrames`), "auto" holds them in memory when they take at most half the available memory.  The
+    items are the same either way.
     """
 
     def __init__(self, dataset_dir, indices, input_hw, num_bins: int = 19, source: str = "tracked",
-                 rng: np.random.Generator | None = None, max_rot_deg: float = 180.0, max_scale: float = 0.0):
+                 rng: np.random.Generator | None = None, max_rot_deg: float = 180.0, max_scale: float = 0.0,
+                 frames: str = "auto"):
+        if frames not in FRAMES:
+            raise ValueError(f"frames must be one of {FRAMES}, got {frames!r}")
         self.indices = np.asarray(indices, dtype=np.int64)
-        self.frames = read_frames(dataset_dir, self.indices)
+        if frames == "auto":
+            with DatasetFile(dataset_dir) as f:
+                nbytes = len(self.indices) * int(np.prod(f.frame_shape))
+            frames = "memory" if nbytes <= memory_available_bytes() // 2 else "file"
+        self.frames = read_frames(dataset_dir, self.indices) if frames == "memory" else \
+            FileFrames(dataset_dir, self.indices)
         self.corners = read_positives(dataset_dir, self.indices, source)
         self.input_hw, self.num_bins, self.rng = tuple(input_hw), num_bins, rng
         self.max_rot_deg, self.max_scale = max_rot_deg, max_scale

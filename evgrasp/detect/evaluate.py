@@ -32,7 +32,8 @@ from evgrasp.markers import AUX_EDGES, GRASP_EDGES
 from evgrasp.dataset.format import DatasetFile
 
 from .baselines import BASELINES, baseline_predictions, nearest_training_frames
-from .data import EVAL_SPLITS, SOURCES, read_frames, read_info, read_positives, split_indices, training_frames
+from .data import (EVAL_SPLITS, SOURCES, labelled_sources, read_frames, read_info, read_positives, split_indices,
+                   training_frames)
 from .infer import SCORES, GraspDetector, load_checkpoint, trained_bf16
 
 __all__ = ["find_runs", "predict_frames", "good_per_object", "score_source", "evaluate_run", "summary_rows",
@@ -127,7 +128,7 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     split = "all" if all_frames else split or ck.get("split", "image_wise")
     fold = ck.get("fold", 0) if fold is None else fold
     fold = 0 if split == "all" else fold
-    info = read_info(dataset_dir)
+    sources = labelled_sources(dataset_dir)
     train_idx, idx = split_indices(dataset_dir, split, fold)
     train_dir = _own_training_set(ck, dataset_dir) if split == "all" else None
     if train_dir is not None:
@@ -142,10 +143,10 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
            "bf16": det.bf16, "good_per_object": good_per_object or None,
            "baselines_trained_on": str(train_dir or dataset_dir) if len(train_idx) else None,
            "by_source": {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest, good_per_object or None,
-                                         train_dir) for s in info.sources}}
+                                         train_dir) for s in sources}}
     if good_per_object:
         res["by_source_all_labels"] = {s: score_source(dataset_dir, idx, train_idx, dets, s, seed, nearest,
-                                                       train_dir=train_dir) for s in info.sources}
+                                                       train_dir=train_dir) for s in sources}
     res["_cache"] = (idx, frames, dets)
     return res
 
@@ -252,10 +253,14 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
         raise ValueError(f"split must be one of {EVAL_SPLITS}, got {split!r}")
     runs = find_runs(run)
     info = read_info(dataset_dir)
-    if source is None and info.sources:  # exact labels where the dataset has them, else its tracked ones
-        source = "gt" if "gt" in info.sources else info.sources[0]
+    labelled = labelled_sources(dataset_dir)
+    if source is None and labelled:  # exact labels where the dataset has them, else its tracked ones
+        source = "gt" if "gt" in labelled else labelled[0]
+    if source in info.sources and source not in labelled:
+        raise ValueError(f"{dataset_dir} has '{source}' annotations without a single label (episodes without LED "
+                         f"steps); choose --source from {labelled}")
     if source not in info.sources:
-        raise ValueError(f"{dataset_dir} has no '{source}' annotations; choose --source from {info.sources}")
+        raise ValueError(f"{dataset_dir} has no '{source}' annotations; choose --source from {labelled}")
     out = Path(out) if out else (Path(run) if Path(run).is_dir() else Path(run).parent) / "eval"
     out.mkdir(parents=True, exist_ok=True)
     results, table_rows, lines, base_lines = {"runs": []}, {}, [], []
@@ -296,7 +301,9 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
     density = (f"the first {good_per_object} good multi-grasps of each object and its marked grasp"
                if good_per_object else "every labelled good grasp")
     md = [f"Top-1 accuracy on `{dataset_dir}` against the `{source}` annotations, {density} "
-          f"({all_splits}; detections ranked by the {score} score; frames without labels count as misses).", "",
+          f"({all_splits}; detections ranked by the {score} score; frames without labels count as misses)."
+          + "".join(f" The `{s}` annotations hold no label (episodes without LED steps) and are not scored."
+                    for s in info.sources if s not in labelled), "",
           metrics.tables_markdown(table_rows, [n for n in SPLIT_NAMES.values()
                                                if any(n in row for row in table_rows.values())]), "",
           f"Accuracy (%) [binomial 95 % interval] at (Jaccard, angle) = {thr}, against each annotation source; "

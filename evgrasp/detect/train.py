@@ -27,8 +27,8 @@ from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 
 from .box_utils import match
-from .data import EVAL_SPLITS, SOURCES, GraspFrames, collate, complete_mask, read_frames, read_info, split_indices, \
-    training_frames
+from .data import (EVAL_SPLITS, FRAMES, SOURCES, FileFrames, GraspFrames, collate, complete_mask, read_frames,
+                   read_info, split_indices, training_frames)
 from .loss import MultiBoxLoss
 from .model import BACKBONES, PRESETS, DetectorConfig, build_detector
 
@@ -156,9 +156,11 @@ def _eval_loss(net, loader, criterion, tc, priors, device) -> float:
 
 def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split: str = "image_wise",
           fold: int = 0, seed: int = 0, resume: bool = False, vgg_weights=None, max_train_frames: int = 0,
-          progress: bool = True, log=print, plot_every: int = 1, device: str = "cpu", max_train_objects: int = 0) -> list:
+          progress: bool = True, log=print, plot_every: int = 1, device: str = "cpu", max_train_objects: int = 0,
+          frames: str = "auto") -> list:
     """Train and return the history (list of per-epoch dicts).  See the module docstring.  split "all": learn from
-    every frame (no test fold); max_train_objects: only from the dataset's first that many objects (0: all)."""
+    every frame (no test fold); max_train_objects: only from the dataset's first that many objects (0: all);
+    frames: where the training frames are kept (``GraspFrames``; the weights are the same either way)."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
@@ -184,7 +186,9 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
     opt = torch.optim.SGD(net.parameters(), lr=tc.lr, momentum=tc.momentum, weight_decay=tc.weight_decay)
     aug_rng = np.random.default_rng(rng.integers(2**63)) if tc.augment else None
     ds = GraspFrames(dataset_dir, train_idx, detector.input_hw, detector.num_angle_bins, tc.source, aug_rng,
-                     tc.max_rot_deg, tc.max_scale)
+                     tc.max_rot_deg, tc.max_scale, frames=frames)
+    if isinstance(ds.frames, FileFrames):
+        log(f"{len(ds)} training frames ({np.prod(ds.frames.shape) / 2**30:.1f} GiB) read from the file as needed")
     if ds.frames.shape[-1] != detector.in_channels:
         raise ValueError(f"{dataset_dir} holds {ds.frames.shape[-1]}-channel frames, the detector reads "
                          f"{detector.in_channels}; set DetectorConfig.in_channels to the dataset's")
@@ -311,6 +315,9 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
     ap.add_argument("--device", default="cpu", help="torch device, e.g. cuda for the paper config")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--frames", default="auto", choices=FRAMES,
+                    help="keep the training frames in memory, or read each from the file when needed (a training "
+                         "set larger than memory); auto: in memory when they take at most half the available memory")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     if a.threads:
@@ -333,7 +340,7 @@ def main(argv=None):
     det = dataclasses.replace(PRESETS[a.config], **det_over)
     train(a.dataset, a.out, det, tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
           a.max_train_frames, progress=not a.no_progress, log=_log, device=a.device,
-          max_train_objects=a.max_train_objects)
+          max_train_objects=a.max_train_objects, frames=a.frames)
 
 
 if __name__ == "__main__":

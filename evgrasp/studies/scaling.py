@@ -1,7 +1,7 @@
 """The scaling curve: detector accuracy against the number of training objects (docs/validation_detection.md).
 
     python -m evgrasp.studies.scaling --out runs/scaling [--sizes 20,91,300,1000] [--minutes 60] [--workers 2]
-        [--test-generated 40] [--families 20] [--seed 0] [--quick]
+        [--test-generated 40] [--families 20] [--seed 0] [--replicates 20:1,91:1] [--quick]
 
 Training pool: the generated objects gen:0 to gen:(N_max - 1) (sim/envs/procedural.py), recorded with the detector
 preset (the object-only steps, labelled from ground truth; ``generate.py --preset detector``).  Size N learns from
@@ -14,6 +14,10 @@ from, each scored at the headline label density against exact labels, with the b
   generator: the kinds the training never drew from;
 - ``generated``: generated objects of a disjoint seed range (gen:900000 on), unseen draws of the training's own
   generator: the in-distribution, object-wise score.
+
+``--replicates N:K`` trains size N K more times from the training seeds seed + 1 ... seed + K (initial weights,
+order and augmentation; the same frames), so that the difference between sizes can be set against the spread
+between runs of one size, which the binomial intervals over test frames do not hold.
 
 Writes OUT/scaling.json, OUT/scaling.md and OUT/scaling.png.  Every stage is resumable (skipped when its output
 exists); the same seed gives the same episodes, datasets and splits whatever the workers.
@@ -32,7 +36,7 @@ from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic, write_text_atomic
 from evgrasp.reproduce import StageFailed, _run, _run_parallel
 
-__all__ = ["TEST_SEED0", "test_sets", "collect", "write_outputs", "main"]
+__all__ = ["TEST_SEED0", "test_sets", "run_name", "parse_replicates", "collect", "write_outputs", "main"]
 
 TEST_SEED0 = 900_000  # the generated test objects' first seed, far from any training pool's
 TESTS = ("families", "generated")
@@ -79,6 +83,24 @@ def _headline(res: dict) -> dict:
     return row
 
 
+def run_name(n: int, replicate: int = 0) -> str:
+    """The folder of size n's training run (OUT/runs/NAME) and the stem of its evaluations (OUT/eval/NAME_<test>):
+    n<N> for the first, n<N>_s<k> for the replicate trained from seed + k."""
+    return f"n{n}" if replicate == 0 else f"n{n}_s{replicate}"
+
+
+def parse_replicates(text: str, sizes) -> dict:
+    """``--replicates`` "N:K,..." -> {N: K extra runs}; every N must be one of ``sizes``."""
+    out = {}
+    for item in filter(None, (t.strip() for t in str(text or "").split(","))):
+        n, sep, k = item.partition(":")
+        if not (sep and n.strip().isdigit() and k.strip().isdigit() and int(k) >= 1 and int(n) in sizes):
+            raise ValueError(f"--replicates takes SIZE:COUNT pairs over the --sizes ({','.join(map(str, sizes))}), "
+                             f"e.g. 20:1; got {item!r}")
+        out[int(n)] = int(k)
+    return out
+
+
 def _epochs_seen(run_dir: Path, n_train: int) -> float:
     """Passes over the training frames a run made, the last one partial where the budget ended it
     (history.csv's frames per epoch over the training set's size)."""
@@ -87,15 +109,23 @@ def _epochs_seen(run_dir: Path, n_train: int) -> float:
     return round(seen / max(1, n_train), 2)
 
 
-def collect(out: Path, sizes) -> dict:
-    """{"sizes": [...], "families": [row per size], "generated": [...]} from OUT/eval/n<N>_<test>/results.json."""
+def collect(out: Path, sizes, replicates=None) -> dict:
+    """{"sizes": [...], "families": [row per size], "generated": [...]} from OUT/eval/<run>_<test>/results.json;
+    a size with replicates lists their rows under "replicates" (the first run's seed + k, k = 1, 2, ...)."""
+    def row(name, n, t):
+        res = json.loads((out / "eval" / f"{name}_{t}" / "results.json").read_text())
+        fin = json.loads((out / "runs" / name / "finished.json").read_text())
+        return {"n_objects": int(n), "epochs": _epochs_seen(out / "runs" / name, fin["n_train"]),
+                "minutes": fin.get("minutes"), "n_train_frames": fin.get("n_train"), **_headline(res)}
+
     rows = {t: [] for t in TESTS}
     for n in sizes:
         for t in TESTS:
-            res = json.loads((out / "eval" / f"n{n}_{t}" / "results.json").read_text())
-            fin = json.loads((out / "runs" / f"n{n}" / "finished.json").read_text())
-            rows[t].append({"n_objects": int(n), "epochs": _epochs_seen(out / "runs" / f"n{n}", fin["n_train"]),
-                            "minutes": fin.get("minutes"), "n_train_frames": fin.get("n_train"), **_headline(res)})
+            r = row(run_name(n), n, t)
+            k = (replicates or {}).get(n, 0)
+            if k:
+                r["replicates"] = [row(run_name(n, i), n, t) for i in range(1, k + 1)]
+            rows[t].append(r)
     return {"sizes": [int(n) for n in sizes], **rows}
 
 
@@ -110,14 +140,21 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
     for t in TESTS:
         L += [f"**{t}**", "", "| training objects | training frames | epochs | test frames | detector | mean_centre | "
               "train_mean | nearest_neighbour | margin over the best |", "|---|---|---|---|---|---|---|---|---|"]
-        for r in summary[t]:
-            L.append(f"| {r['n_objects']} | {r['n_train_frames']} | {r['epochs']:.2f} | {r['frames']} | "
-                     f"{pct(r['detector'], r['detector_ci95'])} | "
-                     f"{pct(r.get('mean_centre'))} | {pct(r.get('train_mean'))} | {pct(r.get('nearest_neighbour'))} | "
-                     f"{100 * r['margin']:+.1f} |")
+        for r0 in summary[t]:
+            for k, r in enumerate([r0] + r0.get("replicates", [])):
+                L.append(f"| {r['n_objects']}{f' (seed +{k})' if k else ''} | {r['n_train_frames']} | "
+                         f"{r['epochs']:.2f} | {r['frames']} | {pct(r['detector'], r['detector_ci95'])} | "
+                         f"{pct(r.get('mean_centre'))} | {pct(r.get('train_mean'))} | "
+                         f"{pct(r.get('nearest_neighbour'))} | {100 * r['margin']:+.1f} |")
         L.append("")
     gap = [f"{100 * (f['detector'] - g['detector']):+.1f}" for f, g in zip(summary["families"], summary["generated"])]
     L += ["Families minus generated (points), per size: " + ", ".join(gap) + ".", ""]
+    for t in TESTS:
+        for r in summary[t]:
+            if r.get("replicates"):
+                acc = [100 * x["detector"] for x in [r] + r["replicates"]]
+                L += [f"{t}, {r['n_objects']} objects, one run per training seed: "
+                      f"{', '.join(f'{a:.1f}' for a in acc)} % (spread {max(acc) - min(acc):.1f} points).", ""]
     write_text_atomic(out / "scaling.md", "\n".join(L) + "\n")
 
     import matplotlib
@@ -130,6 +167,9 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
         ax.errorbar(n, [100 * r["detector"] for r in rows], capsize=3, marker="o", label="detector",
                     yerr=np.abs(np.array([[100 * (r["detector"] - r["detector_ci95"][0]),
                                            100 * (r["detector_ci95"][1] - r["detector"])] for r in rows]).T))
+        rep = [(r["n_objects"], 100 * x["detector"]) for r in rows for x in r.get("replicates", [])]
+        if rep:
+            ax.plot(*zip(*rep), "o", mfc="none", color="C0", label="other training seeds")
         for name, style in (("mean_centre", "--"), ("train_mean", ":"), ("nearest_neighbour", "-.")):
             if all(name in r for r in rows):
                 ax.plot(n, [100 * r[name] for r in rows], style, color="grey", label=name)
@@ -156,6 +196,8 @@ def main(argv=None) -> int:
     ap.add_argument("--families", type=int, default=None, help="library families in the families test (default all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--replicates", default="",
+                    help="SIZE:COUNT,...: train those sizes COUNT more times from seeds seed + 1 ... (run spread)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes, a short motion period and short trainings (tests)")
     a = ap.parse_args(argv)
     sizes = sorted({int(s) for s in str(a.sizes).split(",") if s.strip()})
@@ -163,6 +205,8 @@ def main(argv=None) -> int:
         raise ValueError(f"--sizes must be positive object counts, e.g. 20,91,300, got {a.sizes!r}")
     if a.test_generated < 1 or a.minutes <= 0 or a.workers < 1:
         raise ValueError("--test-generated and --workers must be >= 1 and --minutes > 0")
+    replicates = parse_replicates(a.replicates, sizes)
+    runs = [(n, k, run_name(n, k)) for n in sizes for k in range(replicates.get(n, 0) + 1)]
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     log = out / "scaling.log"
@@ -178,26 +222,27 @@ def main(argv=None) -> int:
             if not _built(data, ds):
                 _run([py, "-m", "evgrasp.dataset", "build", data / "episodes", ds, "--seed", s, "--workers",
                       str(a.workers)], log)
-        todo = [n for n in sizes if not (out / "runs" / f"n{n}" / "finished.json").exists()]
-        train = [[py, "-m", "evgrasp.detect.train", out / "pool_ds", "--out", out / "runs" / f"n{n}", "--split", "all",
-                  "--max-train-objects", str(n), "--source", "gt", "--max-minutes", str(a.minutes), "--seed", s,
-                  "--threads", "1", "--no-progress", "--resume"] for n in todo]
+        todo = [r for r in runs if not (out / "runs" / r[2] / "finished.json").exists()]
+        train = [[py, "-m", "evgrasp.detect.train", out / "pool_ds", "--out", out / "runs" / name, "--split", "all",
+                  "--max-train-objects", str(n), "--source", "gt", "--max-minutes", str(a.minutes),
+                  "--seed", str(a.seed + k), "--threads", "1", "--no-progress", "--resume"] for n, k, name in todo]
         (out / "runs").mkdir(exist_ok=True)
         (out / "eval").mkdir(exist_ok=True)
         side = 2 if a.workers >= 2 else 1
         for i in range(0, len(train), side):
-            _run_parallel(train[i:i + side], [out / "runs" / f"train_n{n}.log" for n in todo[i:i + side]])
-        evals = [(n, t) for n in sizes for t in TESTS
-                 if not (out / "eval" / f"n{n}_{t}" / "results.json").exists()]
+            _run_parallel(train[i:i + side], [out / "runs" / f"train_{r[2]}.log" for r in todo[i:i + side]])
+        evals = [(name, t) for _, _, name in runs for t in TESTS
+                 if not (out / "eval" / f"{name}_{t}" / "results.json").exists()]
         for i in range(0, len(evals), side):  # side by side on one thread each, like the trainings
-            _run_parallel([[py, "-m", "evgrasp.detect.evaluate", out / "runs" / f"n{n}", out / f"{t}_ds", "--split",
-                            "all", "--source", "gt", "--out", out / "eval" / f"n{n}_{t}"] for n, t in evals[i:i + side]],
-                          [out / "eval" / f"n{n}_{t}.log" for n, t in evals[i:i + side]],
+            _run_parallel([[py, "-m", "evgrasp.detect.evaluate", out / "runs" / name, out / f"{t}_ds", "--split",
+                            "all", "--source", "gt", "--out", out / "eval" / f"{name}_{t}"]
+                           for name, t in evals[i:i + side]],
+                          [out / "eval" / f"{name}_{t}.log" for name, t in evals[i:i + side]],
                           extra_env={"OMP_NUM_THREADS": "1"} if side > 1 else None)
     except StageFailed as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    summary = collect(out, sizes)
+    summary = collect(out, sizes, replicates)
     write_outputs(out, summary, "python -m evgrasp.studies.scaling " + " ".join(argv if argv is not None else sys.argv[1:]))
     print((out / "scaling.md").read_text())
     return 0
