@@ -491,6 +491,26 @@ def test_evaluate_on_a_dataset_without_ground_truth(tiny_dataset, overfit_run, t
     assert list(rec) == ["tracked"] and rec["tracked"]["All"] == full["All"]
 
 
+def test_per_object_top1_against_a_hand_worked_case(tiny_dataset, overfit_run, tmp_path):
+    from evgrasp.detect.evaluate import per_object_top1
+    g = grasp_to_corners(np.array([[100.0, 90, 40, 20, 30]]))  # (1, 4, 2)
+    far = grasp_to_corners(np.array([[20.0, 20, 40, 20, 30]]))
+    tilted = grasp_to_corners(np.array([[100.0, 90, 40, 20, 80]]))  # 50° off: a miss at 30°
+    gts = [g, g, g, g, np.zeros((0, 4, 2))]
+    preds = [g, far, tilted, g, g]  # the last frame has no label: a miss
+    out = per_object_top1(["a", "a", "b", "b", "b"], gts, {"det": (preds, None)})
+    assert out == {"a": {"frames": 2, "det": 0.5}, "b": {"frames": 3, "det": 1 / 3}}
+    # on a real evaluation the per-object scores average, frame-weighted, to the headline
+    run, _ = overfit_run
+    src = evaluate(run, tiny_dataset, tmp_path / "e", source="gt")["runs"][0]["by_source"]["gt"]
+    po = src["per_object"]
+    n = sum(r["frames"] for r in po.values())
+    assert n == src["detector"]["n_images"]
+    for name in ("detector", *src["baselines"]):
+        acc = (src["detector"] if name == "detector" else src["baselines"][name])["accuracy"][0]
+        assert sum(r[name] * r["frames"] for r in po.values()) / n == pytest.approx(acc)
+
+
 def test_sources_without_a_label_are_not_scored(tiny_dataset, overfit_run, tmp_path):
     """Object-only episodes (the detector preset) give tracked arrays without a label: evaluate scores gt alone,
     says so, and refuses --source tracked with a one-line reason."""

@@ -36,8 +36,8 @@ from .data import (EVAL_SPLITS, SOURCES, labelled_sources, read_frames, read_inf
                    training_frames)
 from .infer import SCORES, GraspDetector, load_checkpoint, trained_bf16
 
-__all__ = ["find_runs", "predict_frames", "good_per_object", "score_source", "evaluate_run", "summary_rows",
-           "evaluate", "plot_detections", "time_inference"]
+__all__ = ["find_runs", "predict_frames", "good_per_object", "per_object_top1", "score_source", "evaluate_run",
+           "summary_rows", "evaluate", "plot_detections", "time_inference"]
 
 LIGHT = {1: "Light", 0: "Dark"}  # row labels of the paper's tables
 # The headline's label density: each frame is scored against the first HEADLINE_GOOD good multi-grasps of its
@@ -79,6 +79,22 @@ def good_per_object(gts, objects) -> dict:
     return out
 
 
+def per_object_top1(objects, gts, candidates: dict) -> dict:
+    """{object: {"frames": n, name: top-1 at the headline (25 %, 30°)}} over the frames of each object, for each
+    ``candidates`` name -> (corners per frame, scores per frame or None); ``objects``: each frame's object."""
+    objects = np.asarray(objects, dtype=object)
+    out = {}
+    for o in sorted(set(objects.tolist())):
+        sel = np.flatnonzero(objects == o)
+        row = {"frames": int(len(sel))}
+        for name, (preds, scores) in candidates.items():
+            row[name] = metrics.threshold_summary([preds[i] for i in sel], [gts[i] for i in sel],
+                                                  None if scores is None else [scores[i] for i in sel],
+                                                  (metrics.HEADLINE,))["accuracy"][0]
+        out[str(o)] = row
+    return out
+
+
 def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, nearest=None,
                  max_multi: int | None = None, train_dir=None) -> dict:
     """The scores of one run's detections ``dets`` on frames ``idx`` against ``source``: Tables I/II by lighting,
@@ -111,7 +127,10 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
     src["margin"] = src["detector"]["accuracy"][0] - head[best]
     src["bad_accepted"] = metrics.acceptance_summary(list(bad), gts)
     names = info.objects or tuple(str(i) for i in range(int(info.object_id.max()) + 1 if len(info.object_id) else 0))
-    src["good_per_object"] = good_per_object(gts, [names[o] for o in info.object_id[idx]])
+    objects = [names[o] for o in info.object_id[idx]]
+    src["good_per_object"] = good_per_object(gts, objects)
+    src["per_object"] = per_object_top1(objects, gts, {"detector": (corners, scores),
+                                                       **{name: (p, None) for name, p in preds.items()}})
     return src
 
 

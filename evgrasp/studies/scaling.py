@@ -80,6 +80,8 @@ def _headline(res: dict) -> dict:
     for name, b in src["baselines"].items():
         row[name] = b["accuracy"][0]
         row[f"{name}_ci95"] = b["ci95"][0]
+    if "per_object" in src:  # evaluations made before evaluate gave it have none
+        row["per_object"] = src["per_object"]
     return row
 
 
@@ -149,6 +151,15 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
         L.append("")
     gap = [f"{100 * (f['detector'] - g['detector']):+.1f}" for f, g in zip(summary["families"], summary["generated"])]
     L += ["Families minus generated (points), per size: " + ", ".join(gap) + ".", ""]
+    fam = summary["families"]
+    if fam and all("per_object" in r for r in fam):  # which kinds the detector grasps, size by size
+        L += ["**families, per object** (detector at each size; mean_centre and train_mean of the largest)", "",
+              "| object | " + " | ".join(f"{r['n_objects']}" for r in fam) + " | mean_centre | train_mean |",
+              "|---|" + "---|" * (len(fam) + 2)]
+        for o, last in fam[-1]["per_object"].items():
+            L.append(f"| {o} | " + " | ".join(pct(r["per_object"][o]["detector"]) for r in fam) +
+                     f" | {pct(last.get('mean_centre'))} | {pct(last.get('train_mean'))} |")
+        L.append("")
     for t in TESTS:
         for r in summary[t]:
             if r.get("replicates"):
