@@ -520,8 +520,10 @@ def test_sources_without_a_label_are_not_scored(tiny_dataset, overfit_run, tmp_p
     with DatasetFile(tiny_dataset) as f:
         fields = {k: f.frame_field(k) for k in ("t0_us", "t1_us", "lighting", "episode", "object")}
         grasps = {f"gt/{n}": f.grasps("gt", n) for n in ("good", "bad", "multi", "multi_good")}
-        grasps.update({f"tracked/{n}": np.full_like(v, np.nan) if v.dtype.kind == "f" else np.zeros_like(v)
+        # as the build writes them: every corner NaN, the multi-grasps' good flags those of the object's grasps
+        grasps.update({f"tracked/{n}": np.full_like(v, np.nan) if v.dtype.kind == "f" else v.copy()
                        for n, v in ((n, f.grasps("gt", n)) for n in ("good", "bad", "multi", "multi_good"))})
+        assert grasps["tracked/multi_good"].any()
         write_dataset(tmp_path / "obj", f.frames(np.arange(f.n_frames)), fields, grasps, episodes=f.episodes,
                       objects=f.objects, sources=("tracked", "gt"))
     write_splits(tmp_path / "obj", read_splits(tiny_dataset))

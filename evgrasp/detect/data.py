@@ -104,9 +104,12 @@ def read_positives(dataset_dir, indices, source: str = "tracked", max_multi: int
 def labelled_sources(dataset_dir) -> tuple:
     """The annotation sources of a dataset with at least one labelled good grasp (a dataset of object-only
     episodes, the detector preset's, has tracked arrays without a label in them)."""
+    def labelled(f, s):  # a finite good grasp, or a good multi-grasp with finite corners (positive_corners)
+        return bool(np.isfinite(f.grasps(s, "good")).all(axis=(1, 2)).any()
+                    or (f.grasps(s, "multi_good") & np.isfinite(f.grasps(s, "multi")).all(axis=(2, 3))).any())
+
     with DatasetFile(dataset_dir) as f:
-        return tuple(s for s in f.sources if np.isfinite(f.grasps(s, "good")).all(axis=(1, 2)).any()
-                     or f.grasps(s, "multi_good").any())
+        return tuple(s for s in f.sources if labelled(f, s))
 
 
 def complete_mask(dataset_dir, indices, source: str = "tracked") -> np.ndarray:
