@@ -28,7 +28,7 @@ __all__ = [
     "TABLE1_JACCARDS", "TABLE1_ANGLE_DEG", "TABLE2_ANGLES_DEG", "TABLE2_JACCARD",
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
-    "HEADLINE", "STRICT", "THRESHOLDS", "threshold_summary", "acceptance_summary",
+    "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary", "acceptance_summary",
 ]
 
 # Table I: Jaccard thresholds at a 30° angle threshold; Table II: angle thresholds at 25% Jaccard.
@@ -211,7 +211,7 @@ def paper_tables(preds_per_image: Sequence, gts_per_image: Sequence,
     }
 
 
-def _summary(ok: np.ndarray, thresholds) -> dict:
+def hits_summary(ok: np.ndarray, thresholds=THRESHOLDS) -> dict:
     """(N, T) bool hits at each threshold pair -> counts, accuracies and Wilson 95 % intervals."""
     n = int(ok.shape[0])
     k = [int(v) for v in ok.sum(axis=0)] if n else [0] * len(thresholds)
@@ -220,16 +220,23 @@ def _summary(ok: np.ndarray, thresholds) -> dict:
             "ci95": [list(binomial_ci(c, n)) if n else [float("nan")] * 2 for c in k]}
 
 
+def top1_hits(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_image: Sequence | None = None,
+              thresholds=THRESHOLDS) -> np.ndarray:
+    """(N, T) bool: whether each image's top-1 prediction matches one of its ground truths at each (Jaccard, angle)
+    pair of ``thresholds``; images without a prediction or without ground truth are misses."""
+    tables = _top1_tables(preds_per_image, gts_per_image, scores_per_image)
+    ok = np.array([[bool(np.any((iou > j) & (d <= a))) for j, a in thresholds] for iou, d in tables], bool)
+    return ok.reshape(len(tables), len(thresholds))
+
+
 def threshold_summary(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_image: Sequence | None = None,
                       thresholds=THRESHOLDS) -> dict:
     """Top-1 accuracy at each (Jaccard, angle) pair of ``thresholds`` with its binomial 95 % interval.
 
     Images without a prediction or without ground truth count as misses.  Returns {"n_images", "thresholds",
-    "n_correct", "accuracy", "ci95"} (fractions in [0, 1]).
+    "n_correct", "accuracy", "ci95"} (fractions in [0, 1]); :func:`hits_summary` of :func:`top1_hits`.
     """
-    tables = _top1_tables(preds_per_image, gts_per_image, scores_per_image)
-    ok = np.array([[bool(np.any((iou > j) & (d <= a))) for j, a in thresholds] for iou, d in tables], bool)
-    return _summary(ok.reshape(len(tables), len(thresholds)), thresholds)
+    return hits_summary(top1_hits(preds_per_image, gts_per_image, scores_per_image, thresholds), thresholds)
 
 
 def acceptance_summary(bad_per_image: Sequence, gts_per_image: Sequence, thresholds=THRESHOLDS) -> dict:

@@ -498,7 +498,7 @@ def test_per_object_top1_against_a_hand_worked_case(tiny_dataset, overfit_run, t
     tilted = grasp_to_corners(np.array([[100.0, 90, 40, 20, 80]]))  # 50° off: a miss at 30°
     gts = [g, g, g, g, np.zeros((0, 4, 2))]
     preds = [g, far, tilted, g, g]  # the last frame has no label: a miss
-    out = per_object_top1(["a", "a", "b", "b", "b"], gts, {"det": (preds, None)})
+    out = per_object_top1(["a", "a", "b", "b", "b"], {"det": metrics.top1_hits(preds, gts)[:, 0]})
     assert out == {"a": {"frames": 2, "det": 0.5}, "b": {"frames": 3, "det": 1 / 3}}
     # on a real evaluation the per-object scores average, frame-weighted, to the headline
     run, _ = overfit_run

@@ -79,19 +79,14 @@ def good_per_object(gts, objects) -> dict:
     return out
 
 
-def per_object_top1(objects, gts, candidates: dict) -> dict:
-    """{object: {"frames": n, name: top-1 at the headline (25 %, 30°)}} over the frames of each object, for each
-    ``candidates`` name -> (corners per frame, scores per frame or None); ``objects``: each frame's object."""
+def per_object_top1(objects, hits: dict) -> dict:
+    """{object: {"frames": n, name: share of its frames hit}}: ``hits`` name -> (N,) bool per frame (one column
+    of :func:`evgrasp.metrics.top1_hits`), ``objects`` each frame's object."""
     objects = np.asarray(objects, dtype=object)
     out = {}
     for o in sorted(set(objects.tolist())):
-        sel = np.flatnonzero(objects == o)
-        row = {"frames": int(len(sel))}
-        for name, (preds, scores) in candidates.items():
-            row[name] = metrics.threshold_summary([preds[i] for i in sel], [gts[i] for i in sel],
-                                                  None if scores is None else [scores[i] for i in sel],
-                                                  (metrics.HEADLINE,))["accuracy"][0]
-        out[str(o)] = row
+        sel = objects == o
+        out[str(o)] = {"frames": int(sel.sum()), **{name: float(h[sel].mean()) for name, h in hits.items()}}
     return out
 
 
@@ -117,10 +112,12 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
             src[label] = metrics.paper_tables([corners[i] for i in sel], [gts[i] for i in sel],
                                               [scores[i] for i in sel])
     src["All"] = metrics.paper_tables(corners, gts, scores)
-    src["detector"] = metrics.threshold_summary(corners, gts, scores)
     preds = baseline_predictions(dataset_dir, train_idx, idx, source, seed, test_gts=gts, nearest=nearest,
                                  max_multi=max_multi, train_dir=train_dir)
-    src["baselines"] = {name: metrics.threshold_summary(p, gts) for name, p in preds.items()}
+    hits = {"detector": metrics.top1_hits(corners, gts, scores),  # (N, T): each frame, each of metrics.THRESHOLDS
+            **{name: metrics.top1_hits(p, gts) for name, p in preds.items()}}
+    src["detector"] = metrics.hits_summary(hits["detector"])
+    src["baselines"] = {name: metrics.hits_summary(hits[name]) for name in preds}
     head = {name: b["accuracy"][0] for name, b in src["baselines"].items()}
     best = max(head, key=head.get)
     src["best_baseline"] = best
@@ -129,8 +126,7 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
     names = info.objects or tuple(str(i) for i in range(int(info.object_id.max()) + 1 if len(info.object_id) else 0))
     objects = [names[o] for o in info.object_id[idx]]
     src["good_per_object"] = good_per_object(gts, objects)
-    src["per_object"] = per_object_top1(objects, gts, {"detector": (corners, scores),
-                                                       **{name: (p, None) for name, p in preds.items()}})
+    src["per_object"] = per_object_top1(objects, {name: h[:, 0] for name, h in hits.items()})  # (25 %, 30°)
     return src
 
 
