@@ -29,6 +29,7 @@ __all__ = [
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
     "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary", "acceptance_summary",
+    "MISS_MODES", "miss_modes", "miss_summary",
 ]
 
 # Table I: Jaccard thresholds at a 30° angle threshold; Table II: angle thresholds at 25% Jaccard.
@@ -227,6 +228,44 @@ def top1_hits(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_ima
     tables = _top1_tables(preds_per_image, gts_per_image, scores_per_image)
     ok = np.array([[bool(np.any((iou > j) & (d <= a))) for j, a in thresholds] for iou, d in tables], bool)
     return ok.reshape(len(tables), len(thresholds))
+
+
+# Why a top-1 prediction misses (:func:`miss_modes`), in order of precedence.
+MISS_MODES = ("hit", "wrong angle", "shifted", "shifted, wrong angle", "elsewhere", "no prediction", "unlabelled")
+
+
+def miss_modes(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_image: Sequence | None = None,
+               jaccard: float = HEADLINE[0], angle_deg: float = HEADLINE[1]) -> np.ndarray:
+    """(N,) index into :data:`MISS_MODES` of each image's top-1 outcome at (``jaccard``, ``angle_deg``):
+
+    - ``hit``: the rectangle metric accepts it (some ground truth passes both tests);
+    - ``wrong angle``: some ground truth overlaps it by more than ``jaccard``, but none of those within the angle;
+    - ``shifted``: some ground truth within the angle overlaps it, by ``jaccard`` or less (a position or size
+      error: the right grasp direction, not on a labelled grasp);
+    - ``shifted, wrong angle``: it overlaps ground truths only by ``jaccard`` or less and off the angle;
+    - ``elsewhere``: it overlaps no ground truth at all (another part of the object, or off it);
+    - ``no prediction``; ``unlabelled``: the image has no ground truth (a miss whatever is predicted).
+    """
+    tables = _top1_tables(preds_per_image, gts_per_image, scores_per_image)
+    out = np.empty(len(tables), np.int64)
+    for i, (iou, d) in enumerate(tables):
+        if len(_as_rects(gts_per_image[i], "gts")) == 0:
+            out[i] = 6
+        elif len(iou) == 0:
+            out[i] = 5
+        else:
+            near, aligned = iou > jaccard, d <= angle_deg
+            out[i] = (0 if np.any(near & aligned) else 1 if np.any(near) else 2 if np.any(aligned & (iou > 0))
+                      else 3 if np.any(iou > 0) else 4)
+    return out
+
+
+def miss_summary(modes: np.ndarray) -> dict:
+    """{mode: share of the images} over :data:`MISS_MODES` for the (N,) indices of :func:`miss_modes`, with
+    ``n_images``."""
+    modes = np.asarray(modes, np.int64)
+    n = len(modes)
+    return {"n_images": n, **{m: float(np.mean(modes == k)) if n else float("nan") for k, m in enumerate(MISS_MODES)}}
 
 
 def threshold_summary(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_image: Sequence | None = None,

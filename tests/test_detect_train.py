@@ -361,6 +361,12 @@ def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
     assert src["margin"] == pytest.approx(src["detector"]["accuracy"][0] - best)
     assert src["detector"]["accuracy"][0] == pytest.approx(r["by_source"]["gt"]["All"]["table1"]["accuracy"][0])
     assert "nearest_neighbour" in md and "bad accepted (40%, 15°)" in md
+    # the miss modes partition the frames, their hits are the headline's, their unlabelled frames n_without_gt
+    modes = src["miss_modes"]
+    assert sum(modes[m] for m in metrics.MISS_MODES) == pytest.approx(1.0)
+    assert modes["hit"] == pytest.approx(src["detector"]["accuracy"][0])
+    assert modes["unlabelled"] * modes["n_images"] == pytest.approx(src["n_without_gt"])
+    assert "| shifted, wrong angle | elsewhere |" in md
     # --split all: every frame of the dataset, only the baseline that needs no training frames
     from evgrasp.detect.evaluate import main as evaluate_main
     evaluate_main([str(run), str(tiny_dataset), "--split", "all", "--out", str(tmp_path / "eval_all")])

@@ -157,6 +157,31 @@ def test_is_correct_needs_both_conditions_on_the_same_gt():
     assert not M.is_correct(pred, np.zeros((0, 4, 2)))
 
 
+def test_miss_modes_hand_worked():
+    """Each mode from a case worked by hand against gt = [0, 4] x [0, 1] (grasp angle 0°)."""
+    gt = box(0, 0, 4, 1)
+    turned = grasp_to_corners(np.array([2.0, 0.5, 1.0, 4.0, 90.0]))  # the same area as gt's, the angle 90° off
+    cases = {
+        "hit": box(1, 0, 5, 1),                  # IoU 3/5
+        "wrong angle": turned,                   # IoU 1 (the same polygon), 90° off
+        "shifted": box(3, 0, 7, 1),              # IoU 1/7, 0° off
+        "shifted, wrong angle": grasp_to_corners(np.array([5.6, 0.5, 1.0, 4.0, 90.0])),  # IoU 0.4/7.6, 90° off
+        "elsewhere": box(10, 0, 14, 1),          # no overlap
+    }
+    assert M.rect_iou(cases["shifted, wrong angle"], gt) == pytest.approx(0.4 / 7.6)
+    preds = [c[None] for c in cases.values()] + [np.zeros((0, 4, 2)), box(0, 0, 4, 1)[None]]
+    gts = [[gt]] * (len(cases) + 1) + [np.zeros((0, 4, 2))]
+    modes = M.miss_modes(preds, gts)
+    assert [M.MISS_MODES[k] for k in modes] == list(cases) + ["no prediction", "unlabelled"]
+    # hits agree with top1_correct, and the precedence holds with several ground truths: a shifted label and
+    # a wrongly angled one make "wrong angle"; adding gt itself makes a hit.
+    np.testing.assert_array_equal(modes == 0, M.top1_correct(preds, gts))
+    assert M.MISS_MODES[M.miss_modes([gt[None]], [[box(3, 0, 7, 1), turned]])[0]] == "wrong angle"
+    assert M.miss_modes([gt[None]], [[box(3, 0, 7, 1), turned, gt]])[0] == 0
+    s = M.miss_summary(modes)
+    assert s["n_images"] == 7 and s["hit"] == pytest.approx(1 / 7) and sum(s[m] for m in M.MISS_MODES) == pytest.approx(1)
+
+
 def test_top1_uses_highest_score():
     gt = box(0, 0, 4, 1)
     good, bad = gt.copy(), box(10, 10, 14, 11)

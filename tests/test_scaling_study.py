@@ -50,6 +50,8 @@ def test_scaling_study_tiny_pool(tmp_path, monkeypatch):
     assert "families, 1 objects, one run per training seed" in md
     fam = summary["families"][-1]["per_object"]
     assert len(fam) == 1 and f"| {next(iter(fam))} | " in md  # one family: its first object, row by row
+    assert "**families, where the top-1 lands**" in md and summary["families"][-1]["miss_modes"]["hit"] == \
+        pytest.approx(summary["families"][-1]["detector"])
     # everything is done: a second call runs no stage and writes the same summary
     monkeypatch.setattr(scaling, "_run", lambda *a: pytest.fail(f"stage rerun: {a}"))
     monkeypatch.setattr(scaling, "_run_parallel", lambda *a: pytest.fail(f"stage rerun: {a}"))

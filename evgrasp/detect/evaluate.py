@@ -117,6 +117,7 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
     hits = {"detector": metrics.top1_hits(corners, gts, scores),  # (N, T): each frame, each of metrics.THRESHOLDS
             **{name: metrics.top1_hits(p, gts) for name, p in preds.items()}}
     src["detector"] = metrics.hits_summary(hits["detector"])
+    src["miss_modes"] = metrics.miss_summary(metrics.miss_modes(corners, gts, scores))  # at (25 %, 30°)
     src["baselines"] = {name: metrics.hits_summary(hits[name]) for name in preds}
     head = {name: b["accuracy"][0] for name, b in src["baselines"].items()}
     best = max(head, key=head.get)
@@ -184,8 +185,9 @@ def _per_object(counts: dict) -> str:
     return "-" if not v else str(v[0]) if v[0] == v[-1] else f"{v[0]}-{v[-1]} (median {v[len(v) // 2]})"
 
 
-def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list]:
-    """Markdown rows of one run and source: the headline table's row, and the baselines table's rows."""
+def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list, list]:
+    """Markdown rows of one run and source: the headline table's row, the baselines table's rows and the
+    miss-mode table's row."""
     d, b = v["detector"], v["baselines"]
     head = (f"| {name} | {run} | {source} | {d['n_images']} | {v['n_without_gt']} | "
             f"{_per_object(v['good_per_object'])} | " + " | ".join(_pct_ci(d, i) for i in range(len(d["accuracy"])))
@@ -193,7 +195,10 @@ def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list]
             f"{100 * v['margin']:+.1f} | {_pct_ci(v['bad_accepted'], 0)} | {_pct_ci(v['bad_accepted'], 3)} |")
     base = [f"| {name} | {run} | {source} | {n} | " + " | ".join(_pct_ci(b[n], i) for i in (0, 3)) + " |"
             for n in BASELINES if n in b]
-    return [head], base
+    modes = v.get("miss_modes")
+    miss = [f"| {name} | {run} | {source} | " + " | ".join(f"{100 * modes[m]:.1f}" for m in metrics.MISS_MODES)
+            + " |"] if modes else []
+    return [head], base, miss
 
 
 def time_inference(detector: GraspDetector, frames: np.ndarray, n: int = 100, threads: int = 1) -> dict:
@@ -278,7 +283,7 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
         raise ValueError(f"{dataset_dir} has no '{source}' annotations; choose --source from {labelled}")
     out = Path(out) if out else (Path(run) if Path(run).is_dir() else Path(run).parent) / "eval"
     out.mkdir(parents=True, exist_ok=True)
-    results, table_rows, lines, base_lines = {"runs": []}, {}, [], []
+    results, table_rows, lines, base_lines, miss_lines = {"runs": []}, {}, [], [], []
     for ck in runs:
         r = evaluate_run(ck, dataset_dir, split, fold, all_frames, score, seed, good_per_object)
         idx, frames, dets = r.pop("_cache")
@@ -288,9 +293,10 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
                 table_rows.setdefault(label, {})[name] = r["by_source"][source][label]
         for key, tag in (("by_source", ""), ("by_source_all_labels", ", all labels")):
             for s, v in r.get(key, {}).items():
-                head, base = summary_rows(name, Path(ck).parent.name, s + tag, v)
+                head, base, miss = summary_rows(name, Path(ck).parent.name, s + tag, v)
                 lines += head
                 base_lines += base
+                miss_lines += miss
         if timing:
             r["inference"] = time_inference(GraspDetector.from_checkpoint(ck), frames)
         results["runs"].append(r)
@@ -333,7 +339,13 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
           "|---" * (10 + len(metrics.THRESHOLDS)) + "|", *lines, "",
           "Baselines on the same frames (evgrasp.detect.baselines), accuracy (%) [95 % interval]:", "",
           "| split | run | annotations | baseline | (25%, 30°) | (40%, 15°) |", "|---|---|---|---|---|---|",
-          *base_lines]
+          *base_lines, "",
+          "Where the detector's top-1 lands at (25%, 30°), % of the frames (evgrasp.metrics.miss_modes): a hit; "
+          "on a label but off its angle; within the angle of a label it overlaps by 25 % or less (shifted); "
+          "overlapping labels only off the angle and by 25 % or less; overlapping no label (elsewhere); no "
+          "prediction; a frame without a label:", "",
+          "| split | run | annotations | " + " | ".join(metrics.MISS_MODES) + " |",
+          "|---" * (3 + len(metrics.MISS_MODES)) + "|", *miss_lines]
     for r in results["runs"]:
         if "inference" in r:
             t = r["inference"]

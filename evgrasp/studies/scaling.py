@@ -34,6 +34,7 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic, write_text_atomic
+from evgrasp.metrics import MISS_MODES
 from evgrasp.reproduce import StageFailed, _run, _run_parallel
 
 __all__ = ["TEST_SEED0", "test_sets", "run_name", "parse_replicates", "collect", "write_outputs", "main"]
@@ -80,8 +81,9 @@ def _headline(res: dict) -> dict:
     for name, b in src["baselines"].items():
         row[name] = b["accuracy"][0]
         row[f"{name}_ci95"] = b["ci95"][0]
-    if "per_object" in src:  # evaluations made before evaluate gave it have none
-        row["per_object"] = src["per_object"]
+    for key in ("per_object", "miss_modes"):  # evaluations made before evaluate gave them have none
+        if key in src:
+            row[key] = src[key]
     return row
 
 
@@ -160,6 +162,14 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
             L.append(f"| {o} | " + " | ".join(pct(r["per_object"][o]["detector"]) for r in fam) +
                      f" | {pct(last.get('mean_centre'))} | {pct(last.get('train_mean'))} |")
         L.append("")
+    for t in TESTS:
+        rows = [r for r in summary[t] if "miss_modes" in r]
+        if rows:  # where the misses land, size by size (evgrasp.metrics.miss_modes)
+            L += [f"**{t}, where the top-1 lands** (% of the frames)", "",
+                  "| training objects | " + " | ".join(MISS_MODES) + " |", "|---" * (1 + len(MISS_MODES)) + "|"]
+            L += [f"| {r['n_objects']} | " + " | ".join(pct(r["miss_modes"][m]) for m in MISS_MODES) + " |"
+                  for r in rows]
+            L.append("")
     for t in TESTS:
         for r in summary[t]:
             if r.get("replicates"):
