@@ -145,11 +145,7 @@ def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False
     fold = ck.get("fold", 0) if fold is None else fold
     fold = 0 if split == "all" else fold
     sources = labelled_sources(dataset_dir)
-    train_idx, idx = split_indices(dataset_dir, split, fold)
-    train_dir = _own_training_set(ck, dataset_dir) if split == "all" else None
-    if train_dir is not None:
-        train_idx = training_frames(train_dir, ck.get("split", "image_wise"), ck.get("fold", 0),
-                                    ck.get("max_train_objects", 0))
+    train_idx, idx, train_dir = test_and_training_frames(ck, dataset_dir, split, fold)
     frames = read_frames(dataset_dir, idx)
     dets = predict_frames(det, frames)
     nearest = nearest_training_frames(dataset_dir, train_idx, idx, test_frames=frames, train_dir=train_dir) \
@@ -173,6 +169,19 @@ def _own_training_set(ck: dict, dataset_dir):
     if not own or not (Path(own) / "splits.json").exists():
         return None
     return None if Path(own).resolve() == Path(dataset_dir).resolve() else Path(own)
+
+
+def test_and_training_frames(ck: dict, dataset_dir, split: str, fold: int) -> tuple:
+    """(training frames, test frames, the training frames' dataset or None: ``dataset_dir``) of a checkpoint
+    ``ck`` scored on fold ``fold`` of ``split``.  With split "all" (a dataset the run never saw) the training
+    frames, for the baselines that need them, are the run's own: its checkpoint's dataset, split, fold and
+    ``max_train_objects``, when that dataset is here (else none)."""
+    train_idx, idx = split_indices(dataset_dir, split, fold)
+    train_dir = _own_training_set(ck, dataset_dir) if split == "all" else None
+    if train_dir is not None:
+        train_idx = training_frames(train_dir, ck.get("split", "image_wise"), ck.get("fold", 0),
+                                    ck.get("max_train_objects", 0))
+    return train_idx, idx, train_dir
 
 
 def _pct_ci(summary: dict, i: int = 0) -> str:

@@ -239,8 +239,8 @@ def execute_detections(run, dataset_dir, episodes_dir, split=None, fold=None, ev
     on the same frames, the baselines executed, and the labelled good grasps of the test episodes."""
     from evgrasp.dataset.format import DatasetFile
     from .baselines import baseline_predictions
-    from .data import read_frames, read_info, read_positives, split_indices
-    from .evaluate import SPLIT_NAMES, find_runs, predict_frames
+    from .data import read_frames, read_info, read_positives
+    from .evaluate import SPLIT_NAMES, find_runs, predict_frames, test_and_training_frames
     from .infer import GraspDetector, load_checkpoint, trained_bf16
 
     if every < 1:
@@ -270,12 +270,12 @@ def execute_detections(run, dataset_dir, episodes_dir, split=None, fold=None, ev
         sp = split or ck.get("split", "image_wise")
         fo = ck.get("fold", 0) if fold is None else fold
         fo = 0 if sp == "all" else fo
-        train_idx, test = split_indices(dataset_dir, sp, fo)
+        train_idx, test, train_dir = test_and_training_frames(ck, dataset_dir, sp, fo)
         idx = _sample(test, info.object_id, every)
         gts = read_positives(dataset_dir, idx, "gt")
         dets = predict_frames(GraspDetector(net, bf16=trained_bf16(ck)), read_frames(dataset_dir, idx))
         preds = {"detector": [d.corners[:1] for d in dets]}
-        preds.update(baseline_predictions(dataset_dir, train_idx, idx, "gt", seed, test_gts=gts))
+        preds.update(baseline_predictions(dataset_dir, train_idx, idx, "gt", seed, test_gts=gts, train_dir=train_dir))
         # each frame's rectangles -> object frame through the frame's camera pose; NaN: no prediction
         mapped = {name: np.full((len(idx), 4, 2), np.nan) for name in preds}
         for k, i in enumerate(idx):
@@ -305,6 +305,7 @@ def execute_detections(run, dataset_dir, episodes_dir, split=None, fold=None, ev
                    for k, (i, t) in enumerate(zip(idx, top))]
         res = {"checkpoint": str(ck_path), "split": sp, "split_name": SPLIT_NAMES.get(sp, sp), "fold": fo,
                "every": every, "n_frames": int(len(idx)), "n_test_frames": int(len(test)),
+               "baselines_trained_on": str(train_dir or dataset_dir) if len(train_idx) else None,
                "executed": {name: rate(v) | {"failures": _failures(v)} for name, v in executed.items()},
                "rectangle": rate([{"success": b} for b in rect_ok]),
                "antipodal": rate([{"success": b} for b in anti_ok]),
