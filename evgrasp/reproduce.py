@@ -155,6 +155,11 @@ def _reproduce(a, argv) -> int:
           [[py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval", "--source", "gt", "--time"],
            [py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval_tracked", "--source",
             "tracked"]])
+    # the top-1 of every EXECUTE_EVERY-th test frame of each object, picked up in the twin's physics (Section VI's
+    # question asked of the gripper), beside the labelled good grasps of the same episodes and the baselines
+    stage("execute", out / "detect_execute.json",
+          [[py, "-m", "evgrasp.detect.execute", runs, ds, data / "episodes", "--every", str(EXECUTE_EVERY),
+            "--workers", str(a.workers), "--seed", str(a.seed), "--json", out / "detect_execute.json"]])
     write_report(out, report, quick=q, command="python generate.py reproduce " + " ".join(argv or sys.argv[2:]))
     print(f"report: {report} ({time.perf_counter() - t0:.0f} s)")
     return 0
@@ -162,6 +167,7 @@ def _reproduce(a, argv) -> int:
 
 # -- the report -------------------------------------------------------------------------------------------
 
+EXECUTE_EVERY = 20  # execute the top-1 of every 20th test frame of each object (20-40 frames per object)
 PAPER_TRACKING = "SMP: 6 failed of 40, 0 never-tracked; general particle filter: 13 failed of 40, 4 never-tracked"
 
 
@@ -191,6 +197,18 @@ def _annotation_table(ann: dict) -> list[str]:
             rows.append(f"| {name} | {100 * r.get('available', float('nan')):.0f} % | {r['median_px']:.2f} | "
                         f"{r['p95_px']:.2f} | {100 * r.get('within_2px', float('nan')):.0f} % |")
     return rows if len(rows) > 2 else ["(not produced)"]
+
+
+def _execute_section(out: Path) -> list[str]:
+    """The executed grasps (OUT/detect_execute.json of ``evgrasp.detect.execute``) as a Markdown table."""
+    path = out / "detect_execute.json"
+    if not path.exists():
+        return ["Executed in the twin: (not produced)", ""]
+    from evgrasp.detect.execute import detections_markdown
+    return [f"Executed in the twin (`python -m evgrasp.detect.execute`, the top-1 of every {EXECUTE_EVERY}th test "
+            "frame of each object; % lifted and held [95 % interval]; ratio: the top-1's rate over the labelled good "
+            "grasps'; the rectangle column scores the same top-1s against every exact label; docs/execute.md):", "",
+            detections_markdown(json.loads(path.read_text())), ""]
 
 
 def provenance(out: Path) -> str:
@@ -267,7 +285,8 @@ def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
         "",
         _md(out / "detect_eval_tracked" / "tables.md"),
         "",
-    ] + _figs(out / "detect_eval", report, "fig15*.png", 1) + _figs(out / "detect", report, "*/loss.png", 2) + [
+    ] + _execute_section(out) + _figs(out / "detect_eval", report, "fig15*.png", 1) + _figs(
+        out / "detect", report, "*/loss.png", 2) + [
         "",
         "## Stage notes",
         "",

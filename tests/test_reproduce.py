@@ -47,10 +47,17 @@ def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
     """With every stage done, reproduce only writes the report: into OUT, never into the repository's docs/."""
     for done in ("data/README.md", "tracking/results.json", "dataset/splits.json", "detect/image_wise/finished.json",
                  "detect/image_wise_blocked/finished.json", "detect/object_wise/finished.json",
-                 "detect/family_wise/finished.json", "detect_eval/results.json"):
+                 "detect/family_wise/finished.json", "detect_eval/results.json", "detect_execute.json"):
         (tmp_path / done).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / done).write_text("{}")
     (tmp_path / "frequency.json").write_text("{}")
+    # the executed grasps' table, from a hand-made result of evgrasp.detect.execute: 9 of 10 top-1s lifted
+    from evgrasp.detect.execute import rate
+    ok = rate([{"success": i < 9} for i in range(10)])
+    (tmp_path / "detect_execute.json").write_text(json.dumps({"runs": [
+        {"split_name": "object-wise", "checkpoint": "detect/object_wise/last.pt", "n_frames": 10,
+         "executed": {"detector": ok, "mean_centre": rate([{"success": False}] * 10)}, "rectangle": ok,
+         "antipodal": ok, "labelled_good": rate([{"success": True}] * 10), "ratio_to_labelled": 0.9}]}))
     docs = ROOT / "docs" / "validation.md"
     before = docs.stat().st_mtime_ns if docs.exists() else None
     (tmp_path / "data" / "manifest.json").write_text(json.dumps({"episodes": {"a-00": {"evgrasp_version": "0.3.0"},
@@ -59,6 +66,7 @@ def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
     text = (tmp_path / "validation.md").read_text()
     assert "# Validation" in text and f"Code: evgrasp {evgrasp.__version__}" in text
     assert "its 2 episodes were recorded by evgrasp 0.3.0, 0.4.0." in text
+    assert "| object-wise | object_wise | 10 | 90.0 [" in text and "| 0.90 | 0.0 [" in text
     assert (docs.stat().st_mtime_ns if docs.exists() else None) == before
     custom = tmp_path / "elsewhere" / "report.md"
     assert main(["--out", str(tmp_path), "--report", str(custom)]) == 0 and custom.exists()
