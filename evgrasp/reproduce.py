@@ -167,7 +167,7 @@ def _reproduce(a, argv) -> int:
 
 # -- the report -------------------------------------------------------------------------------------------
 
-EXECUTE_EVERY = 20  # execute the top-1 of every 20th test frame of each object (20-40 frames per object)
+EXECUTE_EVERY = 20  # the execute stage runs the top-1 of every 20th test frame of each object
 PAPER_TRACKING = "SMP: 6 failed of 40, 0 never-tracked; general particle filter: 13 failed of 40, 4 never-tracked"
 
 
