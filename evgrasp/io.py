@@ -381,6 +381,16 @@ class EpisodeFile:
         return False
 
 
+def shown_path(path) -> str:
+    """``path`` as a report names it: relative to the working folder when inside it (a report made in one checkout
+    reads the same in another), else as given."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def file_sha256(path) -> str:
     """SHA-256 of a file's bytes (the manifest's checksum; the dataset cache's record of its source)."""
     h = hashlib.sha256()

@@ -178,14 +178,37 @@ def _md(path: Path, fallback: str = "(not produced)") -> str:
     return "\n".join(line for line in path.read_text().strip().splitlines() if not line.startswith("# "))
 
 
+# Figures of several runs are shown in this order: the split that measures generalisation to unseen objects first.
+FIGURE_SPLITS = ("object_wise", "image_wise_blocked", "family_wise", "image_wise")
+FIGURE_COLOURS = 256  # palette of the report's PNG copies: a quarter to a half of the bytes, no visible change
+
+
+def _split_rank(p: Path) -> tuple:
+    """Sort key: a figure's place in FIGURE_SPLITS (by the longest split name in its path), then its path."""
+    text = "/".join(p.parts[-2:])
+    hits = [(len(s), i) for i, s in enumerate(FIGURE_SPLITS) if s in text]
+    return (max(hits)[1] if hits else len(FIGURE_SPLITS), str(p))
+
+
+def _copy_png(src: Path, dest: Path) -> None:
+    """Copy a PNG figure as a FIGURE_COLOURS-colour palette image (the report's figures live in the repository)."""
+    from PIL import Image
+    with Image.open(src) as im:
+        pal = im.convert("RGB").quantize(FIGURE_COLOURS, method=Image.Quantize.MEDIANCUT)
+    tmp = dest.with_name(dest.name + ".tmp")
+    pal.save(tmp, format="PNG", optimize=True)
+    os.replace(tmp, dest)
+
+
 def _figs(out: Path, report: Path, pattern: str, limit: int = 4) -> list[str]:
-    """Copy figures next to the report (REPORT_DIR/figures/validation/) and return Markdown image links."""
+    """Copy figures next to the report (REPORT_DIR/figures/validation/) and return Markdown image links; of
+    several runs' figures, the first ``limit`` in FIGURE_SPLITS order."""
     dest = report.parent / "figures" / "validation"
     dest.mkdir(parents=True, exist_ok=True)
     lines = []
-    for p in sorted(out.glob(pattern))[:limit]:
+    for p in sorted(out.glob(pattern), key=_split_rank)[:limit]:
         name = "_".join(p.relative_to(out).parts)
-        shutil.copy(p, dest / name)
+        _copy_png(p, dest / name) if p.suffix == ".png" else shutil.copy(p, dest / name)
         lines.append(f"![{p.stem}]({os.path.relpath(dest / name, report.parent)})")
     return lines
 

@@ -92,3 +92,43 @@ def test_independent_stages_run_side_by_side_and_the_build_uses_the_workers(tmp_
         else:
             assert mods[:2] == [["evgrasp.studies.frequency"], ["evgrasp.tracking.evaluate"]]
             assert [len(m) for m in mods if m[0] == "evgrasp.detect.train"] == [1, 1, 1, 1]
+
+
+def test_report_figures_come_in_split_order_as_palette_pngs(tmp_path):
+    """Of several runs' figures the report shows object-wise first (the substring image_wise must not rank
+    image_wise_blocked), and copies each as a palette PNG: exact for a figure of few colours."""
+    import cv2
+    import numpy as np
+    from PIL import Image
+
+    from evgrasp.reproduce import _figs
+    src = tmp_path / "run"
+    three = np.zeros((20, 30, 3), np.uint8)
+    three[:, 10:20] = (255, 0, 0)
+    three[:, 20:] = (17, 200, 99)
+    ramp = np.dstack([*np.meshgrid(np.arange(256), np.arange(64) * 4), np.full((64, 256), 7)]).astype(np.uint8)
+    for split in ("family_wise", "image_wise", "image_wise_blocked", "object_wise"):
+        (src / split).mkdir(parents=True)
+        cv2.imwrite(str(src / f"fig15_{split}.png"), three)
+        cv2.imwrite(str(src / split / "loss.png"), ramp)
+    report = tmp_path / "docs" / "validation.md"
+    assert _figs(src, report, "fig15*.png", 2) == ["![fig15_object_wise](figures/validation/fig15_object_wise.png)",
+                                                  "![fig15_image_wise_blocked](figures/validation/"
+                                                  "fig15_image_wise_blocked.png)"]
+    assert [line.split("(")[1] for line in _figs(src, report, "*/loss.png", 4)] == [
+        f"figures/validation/{s}_loss.png)" for s in ("object_wise", "image_wise_blocked", "family_wise", "image_wise")]
+    out = tmp_path / "docs" / "figures" / "validation"
+    with Image.open(out / "fig15_object_wise.png") as im:
+        assert im.mode == "P"
+        assert np.array_equal(np.asarray(im.convert("RGB"))[..., ::-1], three)
+    with Image.open(out / "object_wise_loss.png") as im:  # 256 × 64 distinct colours in at most 256
+        assert im.mode == "P" and len(im.getcolors(1 << 16)) <= 256 and im.size == (256, 64)
+    assert not list(out.glob("*.tmp"))
+
+
+def test_tables_name_the_dataset_relative_to_the_working_folder(tmp_path, monkeypatch):
+    from evgrasp.io import shown_path
+    monkeypatch.chdir(tmp_path)
+    assert shown_path(tmp_path / "runs" / "paper" / "dataset") == "runs/paper/dataset"
+    assert shown_path("runs/x") == "runs/x"
+    assert shown_path(tmp_path.parent / "elsewhere") == str(tmp_path.parent / "elsewhere")

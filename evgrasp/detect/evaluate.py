@@ -26,7 +26,7 @@ import torch
 
 from evgrasp import metrics
 from evgrasp.cli import run_cli
-from evgrasp.io import write_json_atomic
+from evgrasp.io import shown_path, write_json_atomic
 from evgrasp.markers import AUX_EDGES, GRASP_EDGES
 
 from evgrasp.dataset.format import DatasetFile
@@ -330,7 +330,7 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
     all_splits = "all frames" if all_frames or split == "all" else "test folds"
     density = (f"the first {good_per_object} good multi-grasps of each object and its marked grasp"
                if good_per_object else "every labelled good grasp")
-    md = [f"Top-1 accuracy on `{dataset_dir}` against the `{source}` annotations, {density} "
+    md = [f"Top-1 accuracy on `{shown_path(dataset_dir)}` against the `{source}` annotations, {density} "
           f"({all_splits}; detections ranked by the {score} score; frames without labels count as misses)."
           + "".join(f" The `{s}` annotations hold no label (episodes without LED steps) and are not scored."
                     for s in info.sources if s not in labelled), "",
