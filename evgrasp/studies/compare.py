@@ -71,22 +71,20 @@ def compare(a: dict, b: dict, n_boot: int = 10_000, seed: int = 0) -> dict:
     return out
 
 
+def _pct(interval: tuple, sign: str = "") -> str:
+    m, lo, hi = (100 * x for x in interval)
+    return f"{m:{sign}.1f} [{lo:{sign}.1f}, {hi:{sign}.1f}]"
+
+
 def table(c: dict, names: tuple[str, str]) -> str:
-    """Markdown: a row per scorer, top-1 (%) [object-bootstrap 95 % interval] of A, B and B − A."""
+    """Markdown: a row per scorer, top-1 (%) [object-bootstrap 95 % interval] of A, B and B − A; then the margins."""
     a, b = names
     rows = [f"| scorer | {a} | {b} | {b} − {a} | objects {b} better / {a} better |", "|---|---|---|---|---|"]
-    for scorer, v in c.items():
-        if isinstance(v, dict) and "b_minus_a" in v:
-            rows.append(f"| {scorer} | " + " | ".join(f"{100 * m:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
-                                                      if k == "b_minus_a" else
-                                                      f"{100 * m:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
-                                                      for k, (m, lo, hi) in ((k, v[k]) for k in ("a", "b", "b_minus_a")))
-                        + f" | {v['objects_b_better']} / {v['objects_a_better']} |")
-    for side, name in (("a", a), ("b", b)):
-        if f"margin_{side}" in c:
-            m, lo, hi = c[f"margin_{side}"]["interval"]
-            rows.append(f"\n{name}: the detector's margin over its best baseline ({c[f'margin_{side}']['over']}) "
-                        f"{100 * m:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] points")
+    rows += [f"| {k} | {_pct(v['a'])} | {_pct(v['b'])} | {_pct(v['b_minus_a'], '+')} | {v['objects_b_better']} / "
+             f"{v['objects_a_better']} |" for k, v in c.items() if isinstance(v, dict) and "b_minus_a" in v]
+    rows += [f"\n{name}: the detector's margin over its best baseline ({c[f'margin_{side}']['over']}) "
+             f"{_pct(c[f'margin_{side}']['interval'], '+')} points" for side, name in (("a", a), ("b", b))
+             if f"margin_{side}" in c]
     return "\n".join(rows)
 
 
