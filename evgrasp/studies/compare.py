@@ -57,13 +57,14 @@ def compare(a: dict, b: dict, n_boot: int = 10_000, seed: int = 0) -> dict:
                          "the same protocol")
     w = np.array([a[o]["frames"] for o in objs])
     out = {"n_objects": len(objs), "n_frames": int(w.sum())}
-    for scorer in [k for k in a[objs[0]] if k != "frames"]:
+    scorers = [k for k in a[objs[0]] if k != "frames"]
+    for scorer in scorers:
         sa, sb = (np.array([r[o][scorer] for o in objs]) for r in (a, b))
         out[scorer] = {"a": object_bootstrap(sa, w, n_boot, seed), "b": object_bootstrap(sb, w, n_boot, seed),
                        "b_minus_a": object_bootstrap(sb - sa, w, n_boot, seed),
                        "objects_b_better": int((sb > sa).sum()), "objects_a_better": int((sa > sb).sum())}
-    baselines = [k for k in out if isinstance(out[k], dict) and k != "detector"]
-    if "detector" in out and baselines:  # each run's margin over its best baseline, resampled by object as well
+    baselines = [k for k in scorers if k != "detector"]
+    if "detector" in scorers and baselines:  # each run's margin over its best baseline, resampled by object as well
         for side, r in (("a", a), ("b", b)):
             base = max(baselines, key=lambda k: out[k][side][0])
             d = np.array([r[o]["detector"] - r[o][base] for o in objs])
