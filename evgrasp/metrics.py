@@ -29,7 +29,7 @@ __all__ = [
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
     "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary", "acceptance_summary",
-    "MISS_MODES", "miss_modes", "miss_summary",
+    "MISS_MODES", "miss_modes", "miss_summary", "object_bootstrap", "object_intervals",
 ]
 
 # Table I: Jaccard thresholds at a 30° angle threshold; Table II: angle thresholds at 25% Jaccard.
@@ -325,3 +325,39 @@ def binomial_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     centre = (k + z * z / 2) / (n + z * z)
     half = z / (n + z * z) * np.sqrt(k * (n - k) / n + z * z / 4)
     return max(0.0, float(centre - half)), min(1.0, float(centre + half))
+
+
+def object_bootstrap(scores, weights, n_boot: int = 10_000, seed: int = 0,
+                     level: float = 0.95) -> tuple[float, float, float]:
+    """(weighted mean, lower, upper): the percentile interval of the frame-weighted mean of per-object ``scores``
+    over ``n_boot`` resamples of the objects with replacement (a cluster bootstrap: frames of one object are
+    near-duplicates, so :func:`binomial_ci` over frames is too narrow for what another set of objects would give)."""
+    s, w = np.asarray(scores, float), np.asarray(weights, float)
+    if s.ndim != 1 or s.shape != w.shape or len(s) < 2 or (w <= 0).any():
+        raise ValueError(f"need one score and one positive weight per object, at least two objects; got "
+                         f"{s.shape} scores and {w.shape} weights")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    pick = np.random.default_rng(seed).integers(0, len(s), (n_boot, len(s)))
+    boot = (s[pick] * w[pick]).sum(1) / w[pick].sum(1)
+    lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2])
+    return float((s * w).sum() / w.sum()), float(lo), float(hi)
+
+
+def object_intervals(per_object: dict, margin_over: str | None = None, n_boot: int = 10_000,
+                     seed: int = 0) -> dict:
+    """Object-bootstrap 95 % intervals of an evaluation's per-object top-1 (``{object: {"frames": n, scorer:
+    share hit}}``): ``{"n_objects": K, scorer: [lo, hi], ..., "margin": [lo, hi]}``, the margin being the
+    detector's top-1 minus ``margin_over``'s, object by object.  Every scorer is resampled with the same draws.
+    Fewer than two objects: NaN intervals."""
+    objs = sorted(per_object)
+    scorers = [k for k in (per_object[objs[0]] if objs else {}) if k != "frames"]
+    if margin_over is not None and margin_over not in scorers:
+        raise ValueError(f"no per-object scores of {margin_over!r}; choose one of {scorers}")
+    w = np.array([per_object[o]["frames"] for o in objs], float)
+    col = {k: np.array([per_object[o][k] for o in objs], float) for k in scorers}
+    if margin_over is not None and "detector" in col:
+        col["margin"] = col["detector"] - col[margin_over]
+    if len(objs) < 2:
+        return {"n_objects": len(objs), **{k: [float("nan")] * 2 for k in col}}
+    return {"n_objects": len(objs), **{k: list(object_bootstrap(v, w, n_boot, seed)[1:]) for k, v in col.items()}}

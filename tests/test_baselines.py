@@ -118,6 +118,11 @@ def test_score_source_counts_unlabelled_frames_and_bad_grasps(dup_dataset):
     # frame 11 has no tracked label: a miss, not dropped
     assert tr["n_without_gt"] == 1 and tr["detector"]["n_images"] == 4
     assert tr["detector"]["accuracy"][0] == 0.75 and tr["All"]["table1"]["accuracy"][0] == 0.75
+    # by object: with two test objects a resample is both copies of one object a quarter of the time, so the
+    # 95 % interval runs from the worse object's score to the better one's
+    assert gt["object_ci95"]["n_objects"] == 2 and gt["object_ci95"]["detector"] == [1.0, 1.0]
+    per = sorted(v["detector"] for v in tr["per_object"].values())
+    assert per[0] < 1.0 == per[1] and tr["object_ci95"]["detector"] == pytest.approx(per)
     # bad grasps over all 12 frames: frame 0's equals its good grasp (accepted), frame 1 has none (left out),
     # the others are turned by 90° (rejected): 1 of 11
     with DatasetFile(d) as f:

@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from evgrasp.studies.compare import compare, main, object_bootstrap
+from evgrasp.metrics import object_bootstrap
+from evgrasp.studies.compare import compare, main
 
 
 def test_bootstrap_interval_matches_the_normal_one_of_many_equal_objects():

@@ -515,6 +515,14 @@ def test_per_object_top1_against_a_hand_worked_case(tiny_dataset, overfit_run, t
     for name in ("detector", *src["baselines"]):
         acc = (src["detector"] if name == "detector" else src["baselines"][name])["accuracy"][0]
         assert sum(r[name] * r["frames"] for r in po.values()) / n == pytest.approx(acc)
+    # the object-bootstrap intervals of the headline and of the margin over the best baseline, in the table too
+    oc = src["object_ci95"]
+    np.testing.assert_equal(oc, metrics.object_intervals(po, margin_over=src["best_baseline"]))
+    assert oc["n_objects"] == len(po)
+    if len(po) > 1:
+        assert oc["detector"][0] <= src["detector"]["accuracy"][0] <= oc["detector"][1]
+        assert oc["margin"][0] <= src["margin"] <= oc["margin"][1]
+    assert "| (25%, 30°) by object |" in (tmp_path / "e" / "tables.md").read_text()
 
 
 def test_sources_without_a_label_are_not_scored(tiny_dataset, overfit_run, tmp_path):

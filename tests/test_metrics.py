@@ -215,3 +215,33 @@ def test_paper_tables_hand_worked_grid():
     assert "Table I" in md and "Table II" in md
     assert "| Light | 75.0 | 75.0 | 50.0 | 50.0 | - | - | - | - |" in md
     assert "| Light | 50.0 | 75.0 | 75.0 | 75.0 | - | - | - | - |" in md
+
+
+def test_object_bootstrap_quantiles_match_the_enumerated_resamples():
+    """Four objects: all 4**4 resamples enumerated give the exact bootstrap distribution of the weighted mean;
+    the Monte-Carlo interval lies between its 2 % and 3 % (97 % and 98 %) quantiles."""
+    import itertools
+    s, w = np.array([0.1, 0.4, 0.7, 0.95]), np.array([100, 300, 200, 400])
+    exact = np.sort([(s[list(p)] * w[list(p)]).sum() / w[list(p)].sum()
+                     for p in itertools.product(range(4), repeat=4)])
+    q = lambda f: exact[int(np.ceil(f * len(exact))) - 1]  # noqa: E731 (the smallest value with CDF >= f)
+    mean, lo, hi = M.object_bootstrap(s, w, n_boot=40_000)
+    assert mean == pytest.approx((s * w).sum() / w.sum())
+    assert q(0.02) <= lo <= q(0.03) and q(0.97) <= hi <= q(0.98)
+    with pytest.raises(ValueError, match="at least two objects"):
+        M.object_bootstrap(s[:1], w[:1])
+
+
+def test_object_intervals_share_the_draws_and_give_the_margin():
+    po = {"a": {"frames": 10, "detector": 0.9, "nn": 0.6}, "b": {"frames": 30, "detector": 0.5, "nn": 0.2},
+          "c": {"frames": 20, "detector": 0.7, "nn": 0.4}}
+    oc = M.object_intervals(po, margin_over="nn", n_boot=2000)
+    assert oc["n_objects"] == 3
+    assert oc["margin"] == pytest.approx([0.3, 0.3])  # the same difference on every object: no spread
+    lo, hi = oc["detector"]  # the same resamples as the baseline's, shifted by the constant 0.3
+    assert (lo - 0.3, hi - 0.3) == pytest.approx(tuple(oc["nn"]))
+    assert 0.5 <= lo < hi <= 0.9
+    one = M.object_intervals({"a": po["a"]}, margin_over="nn")
+    assert one["n_objects"] == 1 and np.isnan(one["detector"]).all() and np.isnan(one["margin"]).all()
+    with pytest.raises(ValueError, match="no per-object scores of 'x'"):
+        M.object_intervals(po, margin_over="x")

@@ -87,3 +87,19 @@ def test_scaling_study_test_sets_and_bad_sizes():
     for bad in ("20", "30:1", "20:0", "20:x"):
         with pytest.raises(ValueError, match="--replicates takes SIZE:COUNT"):
             scaling.parse_replicates(bad, [20, 91])
+
+
+def test_headline_interval_is_by_object_even_for_older_evaluations():
+    """An evaluation written before evaluate gave ``object_ci95`` still has ``per_object``: the study's interval is
+    the object bootstrap's. Two objects: a resample is two copies of one object a quarter of the time, so the
+    interval runs from one object's score to the other's (and the margin's likewise)."""
+    src = {"detector": {"n_images": 40, "accuracy": [0.65], "ci95": [[0.5, 0.78]]}, "best_baseline": "train_mean",
+           "margin": 0.15, "baselines": {"train_mean": {"accuracy": [0.5], "ci95": [[0.35, 0.65]]}},
+           "per_object": {"a": {"frames": 10, "detector": 0.2, "train_mean": 0.3},
+                          "b": {"frames": 30, "detector": 0.8, "train_mean": 0.570}}}
+    row = scaling._headline({"runs": [{"by_source": {"gt": src}}]})
+    assert row["detector_ci95"] == [0.5, 0.78]  # the binomial one, kept
+    assert row["detector_object_ci95"] == pytest.approx([0.2, 0.8])
+    assert row["margin_ci95"] == pytest.approx([-0.1, 0.23])
+    assert scaling._ci(row) == row["detector_object_ci95"]
+    assert scaling._ci({**row, "detector_object_ci95": [float("nan")] * 2}) == [0.5, 0.78]

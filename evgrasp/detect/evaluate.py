@@ -128,6 +128,8 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
     objects = [names[o] for o in info.object_id[idx]]
     src["good_per_object"] = good_per_object(gts, objects)
     src["per_object"] = per_object_top1(objects, {name: h[:, 0] for name, h in hits.items()})  # (25 %, 30°)
+    # the test objects, not the frames, as the unit: the interval to compare runs and baselines with
+    src["object_ci95"] = metrics.object_intervals(src["per_object"], margin_over=best, seed=seed)
     return src
 
 
@@ -189,6 +191,11 @@ def _pct_ci(summary: dict, i: int = 0) -> str:
     return "-" if not np.isfinite(a) else f"{100 * a:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
+def _interval(ci, sign: str = "") -> str:
+    lo, hi = ci if ci is not None else (float("nan"),) * 2
+    return "-" if not np.isfinite(lo) else f"[{100 * lo:{sign}.1f}, {100 * hi:{sign}.1f}]"
+
+
 def _per_object(counts: dict) -> str:
     v = sorted(counts.values())
     return "-" if not v else str(v[0]) if v[0] == v[-1] else f"{v[0]}-{v[-1]} (median {v[len(v) // 2]})"
@@ -197,11 +204,12 @@ def _per_object(counts: dict) -> str:
 def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list, list]:
     """Markdown rows of one run and source: the headline table's row, the baselines table's rows and the
     miss-mode table's row."""
-    d, b = v["detector"], v["baselines"]
+    d, b, oc = v["detector"], v["baselines"], v.get("object_ci95", {})
     head = (f"| {name} | {run} | {source} | {d['n_images']} | {v['n_without_gt']} | "
             f"{_per_object(v['good_per_object'])} | " + " | ".join(_pct_ci(d, i) for i in range(len(d["accuracy"])))
-            + f" | {v['best_baseline']} {100 * b[v['best_baseline']]['accuracy'][0]:.1f} | "
-            f"{100 * v['margin']:+.1f} | {_pct_ci(v['bad_accepted'], 0)} | {_pct_ci(v['bad_accepted'], 3)} |")
+            + f" | {_interval(oc.get('detector'))} | {v['best_baseline']} "
+            f"{100 * b[v['best_baseline']]['accuracy'][0]:.1f} | {100 * v['margin']:+.1f} "
+            f"{_interval(oc.get('margin'), '+')} | {_pct_ci(v['bad_accepted'], 0)} | {_pct_ci(v['bad_accepted'], 3)} |")
     base = [f"| {name} | {run} | {source} | {n} | " + " | ".join(_pct_ci(b[n], i) for i in (0, 3)) + " |"
             for n in BASELINES if n in b]
     modes = v.get("miss_modes")
@@ -336,16 +344,19 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
                     for s in info.sources if s not in labelled), "",
           metrics.tables_markdown(table_rows, [n for n in SPLIT_NAMES.values()
                                                if any(n in row for row in table_rows.values())]), "",
-          f"Accuracy (%) [binomial 95 % interval] at (Jaccard, angle) = {thr}, against each annotation source; "
+          f"Accuracy (%) [binomial 95 % interval over frames] at (Jaccard, angle) = {thr}, against each annotation "
+          "source; by object: the object-bootstrap 95 % interval of the (25%, 30°) accuracy (the test objects "
+          "resampled; a frame's neighbours are near-duplicates, so the binomial interval is far narrower than what "
+          "other objects would give: compare runs and baselines with this one, evgrasp.studies.compare); "
           f"rows without a note score against {density}, rows marked \"all labels\" against every labelled good "
           "grasp; unlabelled: test frames without a good grasp (counted as misses); good grasps/object: labelled good "
           "grasps per frame of each test object; margin: the detector's (25%, 30°) accuracy minus the best "
-          "baseline's on the same frames; bad accepted: labelled bad grasps the metric accepts when scored as "
-          "predictions.", "",
+          "baseline's on the same frames [object-bootstrap 95 % interval of the per-object difference]; bad accepted: "
+          "labelled bad grasps the metric accepts when scored as predictions.", "",
           "| split | run | annotations | frames | unlabelled | good grasps/object | "
           + " | ".join(f"({100 * j:g}%, {a:g}°)" for j, a in metrics.THRESHOLDS)
-          + " | best baseline | margin | bad accepted (25%, 30°) | bad accepted (40%, 15°) |",
-          "|---" * (10 + len(metrics.THRESHOLDS)) + "|", *lines, "",
+          + " | (25%, 30°) by object | best baseline | margin | bad accepted (25%, 30°) | bad accepted (40%, 15°) |",
+          "|---" * (11 + len(metrics.THRESHOLDS)) + "|", *lines, "",
           "Baselines on the same frames (evgrasp.detect.baselines), accuracy (%) [95 % interval]:", "",
           "| split | run | annotations | baseline | (25%, 30°) | (40%, 15°) |", "|---|---|---|---|---|---|",
           *base_lines, "",

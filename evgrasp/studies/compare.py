@@ -1,10 +1,10 @@
 """Two evaluations of the same test objects compared object by object (for example a detector trained on the clean
 world against one trained on the realistic world, or two training seeds).
 
-Frames of one object are near-duplicates of each other, so a binomial interval over frames (the evaluation's tables)
-is too narrow for a difference between runs.  Here the unit is the object: the interval of a score, and of the
-paired difference B − A, comes from resampling the test objects with replacement (a cluster bootstrap), each object
-weighted by its frames.
+Frames of one object are near-duplicates of each other, so a binomial interval over frames is too narrow for a
+difference between runs.  Here the unit is the object: the interval of a score, and of the paired difference B − A,
+comes from resampling the test objects with replacement (``evgrasp.metrics.object_bootstrap``, the interval the
+evaluation's tables give "by object"), each object weighted by its frames.
 
     python -m evgrasp.studies.compare A/results.json B/results.json [--names clean,real] [--source gt] [--json F]
 """
@@ -18,20 +18,7 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
-
-
-def object_bootstrap(scores: np.ndarray, weights: np.ndarray, n_boot: int = 10_000, seed: int = 0,
-                     level: float = 0.95) -> tuple[float, float, float]:
-    """(weighted mean, lower, upper): the percentile interval of the frame-weighted mean of per-object ``scores``
-    over ``n_boot`` resamples of the objects with replacement."""
-    s, w = np.asarray(scores, float), np.asarray(weights, float)
-    if s.ndim != 1 or s.shape != w.shape or len(s) < 2 or (w <= 0).any():
-        raise ValueError(f"need one score and one positive weight per object, at least two objects; got "
-                         f"{s.shape} scores and {w.shape} weights")
-    pick = np.random.default_rng(seed).integers(0, len(s), (n_boot, len(s)))
-    boot = (s[pick] * w[pick]).sum(1) / w[pick].sum(1)
-    lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2])
-    return float((s * w).sum() / w.sum()), float(lo), float(hi)
+from evgrasp.metrics import object_bootstrap
 
 
 def per_object(results: dict, source: str) -> dict:

@@ -34,7 +34,7 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic, write_text_atomic
-from evgrasp.metrics import MISS_MODES
+from evgrasp.metrics import MISS_MODES, object_intervals
 from evgrasp.reproduce import StageFailed, _run, _run_parallel
 
 __all__ = ["TEST_SEED0", "test_sets", "run_name", "parse_replicates", "collect", "write_outputs", "main"]
@@ -74,10 +74,15 @@ def _built(data: Path, ds: Path) -> bool:
 
 
 def _headline(res: dict) -> dict:
-    """One evaluation's (25 %, 30°) figures against exact labels: detector and baselines with 95 % intervals."""
+    """One evaluation's (25 %, 30°) figures against exact labels: detector and baselines with binomial 95 % intervals
+    over frames (``*_ci95``), and, where the evaluation has per-object scores, the object-bootstrap intervals of the
+    detector and of its margin (``detector_object_ci95``, ``margin_ci95``)."""
     src = res["runs"][0]["by_source"]["gt"]
     row = {"frames": src["detector"]["n_images"], "detector": src["detector"]["accuracy"][0],
            "detector_ci95": src["detector"]["ci95"][0], "best_baseline": src["best_baseline"], "margin": src["margin"]}
+    if "per_object" in src:  # evaluations made before evaluate gave object_ci95 have per_object
+        oc = src.get("object_ci95") or object_intervals(src["per_object"], margin_over=src["best_baseline"])
+        row["detector_object_ci95"], row["margin_ci95"] = oc["detector"], oc["margin"]
     for name, b in src["baselines"].items():
         row[name] = b["accuracy"][0]
         row[f"{name}_ci95"] = b["ci95"][0]
@@ -133,6 +138,16 @@ def collect(out: Path, sizes, replicates=None) -> dict:
     return {"sizes": [int(n) for n in sizes], **rows}
 
 
+def _ci(row: dict) -> list:
+    """A row's interval of the detector's top-1: by object where the evaluation had per-object scores."""
+    ci = row.get("detector_object_ci95")
+    return ci if ci is not None and np.isfinite(ci[0]) else row["detector_ci95"]
+
+
+def _signed(ci) -> str:
+    return "" if ci is None or not np.isfinite(ci[0]) else f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
+
+
 def write_outputs(out: Path, summary: dict, command: str) -> None:
     """OUT/scaling.json, OUT/scaling.md (a table per test set) and OUT/scaling.png (accuracy against N)."""
     write_json_atomic(out / "scaling.json", summary, indent=1)
@@ -140,16 +155,19 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
     def pct(a, ci=None):
         return "-" if a is None else f"{100 * a:.1f}" + ("" if ci is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]")
     L = [f"Produced by `{command}`. Top-1 at (25 %, 30°) against exact labels at the headline label density, "
-         "% [95 % interval]; baselines on the same frames.", ""]
+         "% [object-bootstrap 95 % interval: the test objects resampled; the binomial one over frames where the "
+         "evaluation has no per-object scores]; baselines on the same frames; the margin over the best baseline with "
+         "its object-bootstrap interval.", ""]
     for t in TESTS:
         L += [f"**{t}**", "", "| training objects | training frames | epochs | test frames | detector | mean_centre | "
               "train_mean | nearest_neighbour | margin over the best |", "|---|---|---|---|---|---|---|---|---|"]
         for r0 in summary[t]:
             for k, r in enumerate([r0] + r0.get("replicates", [])):
                 L.append(f"| {r['n_objects']}{f' (seed +{k})' if k else ''} | {r['n_train_frames']} | "
-                         f"{r['epochs']:.2f} | {r['frames']} | {pct(r['detector'], r['detector_ci95'])} | "
+                         f"{r['epochs']:.2f} | {r['frames']} | {pct(r['detector'], _ci(r))} | "
                          f"{pct(r.get('mean_centre'))} | {pct(r.get('train_mean'))} | "
-                         f"{pct(r.get('nearest_neighbour'))} | {100 * r['margin']:+.1f} |")
+                         f"{pct(r.get('nearest_neighbour'))} | "
+                         f"{100 * r['margin']:+.1f}{_signed(r.get('margin_ci95'))} |")
         L.append("")
     gap = [f"{100 * (f['detector'] - g['detector']):+.1f}" for f, g in zip(summary["families"], summary["generated"])]
     L += ["Families minus generated (points), per size: " + ", ".join(gap) + ".", ""]
@@ -185,9 +203,9 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
     for ax, t in zip(axes, TESTS):
         rows = summary[t]
         n = [r["n_objects"] for r in rows]
-        ax.errorbar(n, [100 * r["detector"] for r in rows], capsize=3, marker="o", label="detector",
-                    yerr=np.abs(np.array([[100 * (r["detector"] - r["detector_ci95"][0]),
-                                           100 * (r["detector_ci95"][1] - r["detector"])] for r in rows]).T))
+        ax.errorbar(n, [100 * r["detector"] for r in rows], capsize=3, marker="o", label="detector (95 % by object)",
+                    yerr=np.abs(np.array([[100 * (r["detector"] - _ci(r)[0]),
+                                           100 * (_ci(r)[1] - r["detector"])] for r in rows]).T))
         rep = [(r["n_objects"], 100 * x["detector"]) for r in rows for x in r.get("replicates", [])]
         if rep:
             ax.plot(*zip(*rep), "o", mfc="none", color="C0", label="other training seeds")
