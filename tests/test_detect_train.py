@@ -126,6 +126,21 @@ def test_dataset_targets_are_reset_boxes(tiny_dataset):
     assert labels.tolist() == (np.floor(g[:, 4] / (180 / 19)).astype(int) + 1).tolist()
 
 
+def test_training_positives_at_a_label_density(tiny_dataset):
+    """max_multi=1: a frame's targets are its object's best good multi-grasp and its marked grasp, read from the
+    file's arrays here; the default keeps every good grasp."""
+    with h5py.File(tiny_dataset / "dataset.h5", "r") as f:
+        good, multi, mg = (f[f"grasps/gt/{n}"][()][0] for n in ("good", "multi", "multi_good"))
+    assert mg.sum() > 1  # the density limit has something to drop
+    first = multi[np.flatnonzero(mg)[0]]
+    for limit, expect in ((1, np.stack([first, good])), (None, np.concatenate([multi[mg], good[None]]))):
+        ds = GraspFrames(tiny_dataset, [0], TINY.input_hw, 19, "gt", max_multi=limit)
+        np.testing.assert_array_equal(ds.corners[0], expect)
+        assert len(ds[0][1]) == len(expect)
+    with pytest.raises(ValueError, match="max_multi"):
+        TrainConfig(max_multi=-1)
+
+
 def test_frames_read_from_the_file_are_the_frames_held_in_memory(tiny_dataset, tmp_path, monkeypatch):
     """GraspFrames(frames="file") gives the items of frames="memory", augmented alike; "auto" reads from the file
     when the frames take more than half the available memory; a training run learns the same weights either way."""
@@ -321,10 +336,10 @@ def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
     torch.set_num_threads(1)
     run, _ = overfit_run
     train_main([str(tiny_dataset), "--out", str(tmp_path / "runs" / "img"), "--epochs", "1", "--no-progress",
-                "--batch-size", "4", "--split", "image_wise"])
+                "--batch-size", "4", "--split", "image_wise", "--max-multi", "2"])
     # the cpu preset trains in bfloat16 exactly where the CPU has it natively; --fp32 and --bf16 choose
     run_json = json.loads((tmp_path / "runs" / "img" / "run.json").read_text())
-    assert run_json["train"]["bf16"] == cpu_has_bf16()
+    assert run_json["train"]["bf16"] == cpu_has_bf16() and run_json["train"]["max_multi"] == 2
     with pytest.raises(SystemExit):
         train_main([str(tiny_dataset), "--out", str(tmp_path / "x"), "--bf16", "--fp32"])
     import shutil

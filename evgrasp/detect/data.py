@@ -212,12 +212,13 @@ class GraspFrames(torch.utils.data.Dataset):
     after the ground-truth preprocessing of Section V-A.  ``rng``: a numpy Generator turns augmentation on.
     frames: "memory" reads every frame at once (:func:`read_frames`), "file" reads each when asked
     (:class:`FileFrames`), "auto" holds them in memory when they take at most half the available memory.  The
-    items are the same either way.
+    items are the same either way.  max_multi: the positives are each frame's first that many good multi-grasps
+    and its marked grasp (:func:`read_positives`; None: every good grasp).
     """
 
     def __init__(self, dataset_dir, indices, input_hw, num_bins: int = 19, source: str = "tracked",
                  rng: np.random.Generator | None = None, max_rot_deg: float = 180.0, max_scale: float = 0.0,
-                 frames: str = "auto"):
+                 frames: str = "auto", max_multi: int | None = None):
         if frames not in FRAMES:
             raise ValueError(f"frames must be one of {FRAMES}, got {frames!r}")
         self.indices = np.asarray(indices, dtype=np.int64)
@@ -227,7 +228,7 @@ class GraspFrames(torch.utils.data.Dataset):
             frames = "memory" if nbytes <= memory_available_bytes() // 2 else "file"
         self.frames = read_frames(dataset_dir, self.indices) if frames == "memory" else \
             FileFrames(dataset_dir, self.indices)
-        self.corners = read_positives(dataset_dir, self.indices, source)
+        self.corners = read_positives(dataset_dir, self.indices, source, max_multi)
         self.input_hw, self.num_bins, self.rng = tuple(input_hw), num_bins, rng
         self.max_rot_deg, self.max_scale = max_rot_deg, max_scale
 

@@ -3,7 +3,7 @@
     python -m evgrasp.detect.train DATASET_DIR --out RUN_DIR [--fold 0]
         [--split image_wise|image_wise_blocked|object_wise|family_wise]
         [--config cpu|paper] [--epochs E] [--batch-size B] [--lr LR] [--seed S] [--resume]
-        [--source tracked|gt] [--complete-only] [--bf16 | --fp32] [--width-mult W] [--backbone NAME]
+        [--source tracked|gt] [--complete-only] [--max-multi K] [--bf16 | --fp32] [--width-mult W] [--backbone NAME]
         [--max-scale S] [--max-minutes M]
 
 RUN_DIR gets last.pt (written every epoch, atomically), history.csv, loss.png, and finished.json when the
@@ -55,6 +55,7 @@ class TrainConfig:
     max_scale: float = 0.0  # zoom in [1 / (1 + s), 1 + s] (0 = off)
     source: str = "tracked"  # annotations to learn from: "tracked" (the pipeline's) or "gt"
     complete_only: bool = False  # learn only from frames whose labels hold all of their object's grasps
+    max_multi: int | None = None  # learn from the first K good multi-grasps (best first) and the marked one (None: all)
     match_threshold: float = 0.5  # SSD default-box matching Jaccard
     neg_pos_ratio: float = 3.0
     alpha: float = 1.0
@@ -75,6 +76,8 @@ class TrainConfig:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if not 0 < self.match_threshold < 1:
             raise ValueError(f"match_threshold must be in (0, 1), got {self.match_threshold}")
+        if self.max_multi is not None and self.max_multi < 0:
+            raise ValueError(f"max_multi must be >= 0 (None: every good grasp), got {self.max_multi}")
         if not 0 < self.warmup_budget_fraction < 1:
             raise ValueError(f"warmup_budget_fraction must be in (0, 1), got {self.warmup_budget_fraction}")
 
@@ -186,14 +189,15 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
     opt = torch.optim.SGD(net.parameters(), lr=tc.lr, momentum=tc.momentum, weight_decay=tc.weight_decay)
     aug_rng = np.random.default_rng(rng.integers(2**63)) if tc.augment else None
     ds = GraspFrames(dataset_dir, train_idx, detector.input_hw, detector.num_angle_bins, tc.source, aug_rng,
-                     tc.max_rot_deg, tc.max_scale, frames=frames)
+                     tc.max_rot_deg, tc.max_scale, frames=frames, max_multi=tc.max_multi)
     if isinstance(ds.frames, FileFrames):
         log(f"{len(ds)} training frames ({np.prod(ds.frames.shape) / 2**30:.1f} GiB) read from the file as needed")
     if ds.frames.shape[-1] != detector.in_channels:
         raise ValueError(f"{dataset_dir} holds {ds.frames.shape[-1]}-channel frames, the detector reads "
                          f"{detector.in_channels}; set DetectorConfig.in_channels to the dataset's")
     mon_idx = test_idx if len(test_idx) <= 256 else np.sort(rng.choice(test_idx, 256, replace=False))
-    mon = GraspFrames(dataset_dir, mon_idx, detector.input_hw, detector.num_angle_bins, tc.source) \
+    mon = GraspFrames(dataset_dir, mon_idx, detector.input_hw, detector.num_angle_bins, tc.source,
+                      max_multi=tc.max_multi) \
         if len(mon_idx) else None
     gen = torch.Generator().manual_seed(seed)
     loader = torch.utils.data.DataLoader(ds, batch_size=tc.batch_size, shuffle=True, collate_fn=collate,
@@ -296,6 +300,9 @@ def main(argv=None):
     ap.add_argument("--source", choices=SOURCES)
     ap.add_argument("--complete-only", action="store_true",
                     help="learn only from frames whose labels hold all of their object's grasps")
+    ap.add_argument("--max-multi", type=int, help="learn from each frame's first K good multi-grasps (its object's "
+                    "best first) and its marked grasp only (default: every good grasp); evaluate's headline density "
+                    "is 6")
     prec = ap.add_mutually_exclusive_group()
     prec.add_argument("--bf16", action="store_true", help="bfloat16 autocast (fast on CPUs with AMX or AVX512-BF16; "
                       "the cpu preset's default where the CPU has it)")
@@ -325,7 +332,7 @@ def main(argv=None):
     tc = TRAIN_PRESETS[a.config]
     over = {k: v for k, v in dict(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, source=a.source,
                                   max_minutes=a.max_minutes, max_rot_deg=a.max_rot_deg,
-                                  max_scale=a.max_scale).items() if v is not None}
+                                  max_scale=a.max_scale, max_multi=a.max_multi).items() if v is not None}
     if a.no_augment:
         over["augment"] = False
     if a.complete_only:
