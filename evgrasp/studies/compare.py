@@ -4,7 +4,9 @@ world against one trained on the realistic world, or two training seeds).
 Frames of one object are near-duplicates of each other, so a binomial interval over frames is too narrow for a
 difference between runs.  Here the unit is the object: the interval of a score, and of the paired difference B − A,
 comes from resampling the test objects with replacement (``evgrasp.metrics.object_bootstrap``, the interval the
-evaluation's tables give "by object"), each object weighted by its frames.
+evaluation's tables give "by object"), each object weighted by its frames.  It covers the test objects, not the
+training: two checkpoints of the same settings from different seeds differed by 4.7 points [−9.3, −0.5] on 19 test
+objects (docs/validation_detection.md), so a difference between two settings needs several seeds of each.
 
     python -m evgrasp.studies.compare A/results.json B/results.json [--names clean,real] [--source gt] [--json F]
 """
