@@ -50,3 +50,65 @@ def test_margin_is_over_each_runs_best_baseline_object_by_object():
     assert c["margin_a"]["over"] == "train_mean"  # 70 % against mean_centre's 50 %
     m, lo, hi = c["margin_a"]["interval"]
     assert m == pytest.approx(0.1) and lo == pytest.approx(0.0) and hi == pytest.approx(0.2)  # per object 0.2, 0.1, 0
+
+
+def _side(*scores, frames=(100, 300)):
+    return [{f"o{i}": {"frames": f, "detector": s[i]} for i, f in enumerate(frames)} for s in scores]
+
+
+def test_one_run_per_side_is_the_paired_object_bootstrap():
+    rng = np.random.default_rng(5)
+    frames = rng.integers(50, 400, 9)
+    a, b = ({f"o{i}": {"frames": int(f), "detector": float(s)} for i, (f, s) in
+             enumerate(zip(frames, rng.uniform(0, 1, 9)))} for _ in range(2))
+    c = compare(a, [b], n_boot=3000, seed=7)
+    objs = sorted(a)
+    w = np.array([a[o]["frames"] for o in objs])
+    sa, sb = (np.array([r[o]["detector"] for o in objs]) for r in (a, b))
+    for key, ref in (("a", sa), ("b", sb), ("b_minus_a", sb - sa)):
+        assert c["detector"][key] == pytest.approx(object_bootstrap(ref, w, 3000, 7), abs=1e-12)
+    assert c["runs"] == {"a": 1, "b": 1}
+
+
+def test_runs_are_drawn_within_a_side():
+    # B's two runs are A's single run plus 0.02 and plus 0.10 on every object: the object draw cancels in B - A and
+    # the run draw gives 0.02, 0.06 or 0.10 with chances 1/4, 1/2, 1/4
+    a = _side((0.3, 0.7))
+    b = _side((0.32, 0.72), (0.40, 0.80))
+    d = compare(a, b, n_boot=4000)["detector"]
+    assert d["b_minus_a"] == pytest.approx((0.06, 0.02, 0.10))
+    assert d["b_runs"] == pytest.approx([(100 * 0.32 + 300 * 0.72) / 400, (100 * 0.40 + 300 * 0.80) / 400])
+
+
+def test_two_level_interval_matches_the_enumerated_resamples():
+    from itertools import product
+    from evgrasp.studies.compare import two_level_bootstrap
+    a = np.array([[0.2, 0.9], [0.5, 0.6]])
+    b = np.array([[0.1, 0.7], [0.8, 0.95]])
+    w = np.array([1.0, 3.0])
+    exact = []
+    for objs, ra, rb in product(product(range(2), repeat=2), product(range(2), repeat=2), product(range(2), repeat=2)):
+        o, ww = list(objs), w[list(objs)]
+        side = lambda x, r: np.mean([(x[i, o] * ww).sum() / ww.sum() for i in r])  # noqa: E731
+        exact.append(side(b, rb) - side(a, ra))
+    lo, hi = np.quantile(exact, [0.1, 0.9], method="inverted_cdf")  # 6.4, 57.6 of 64 outcomes: not on a boundary
+    m, blo, bhi = two_level_bootstrap(a, b, w, n_boot=40_000, seed=1, level=0.8)["b_minus_a"]
+    assert m == pytest.approx((b @ w).mean() / 4 - (a @ w).mean() / 4)
+    assert (blo, bhi) == pytest.approx((lo, hi), abs=0.01)
+
+
+def test_cli_takes_several_runs_per_side(tmp_path, capsys):
+    paths = []
+    for name, shift in (("a1", 0.0), ("a2", 0.04), ("b", 0.1)):
+        per = {f"o{i}": {"frames": 400, "detector": 0.5 + 0.02 * i + shift} for i in range(4)}
+        p = tmp_path / f"{name}.json"
+        p.write_text(json.dumps({"runs": [{"by_source": {"gt": {"per_object": per}}}]}))
+        paths.append(str(p))
+    assert main([f"{paths[0]},{paths[1]}", paths[2]]) == 0
+    out = capsys.readouterr().out
+    assert "runs resampled within each side (2 / 1)" in out and "A: 2 runs, detector 53.0, 57.0" in out
+    assert "| +8.0 [+6.0, +10.0] |" in out  # B - mean(A) = 0.08; one A run drawn twice: 0.10 or 0.06
+    other = {"o9": {"frames": 400, "detector": 0.5}}
+    (tmp_path / "x.json").write_text(json.dumps({"runs": [{"by_source": {"gt": {"per_object": other}}}]}))
+    with pytest.raises(ValueError, match="runs of side A test different objects"):
+        main([f"{paths[0]},{tmp_path / 'x.json'}", paths[2]])

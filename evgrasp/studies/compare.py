@@ -1,14 +1,19 @@
 """Two evaluations of the same test objects compared object by object (for example a detector trained on the clean
-world against one trained on the realistic world, or two training seeds).
+world against one trained on the realistic world, or two training settings), each side one run or several runs
+of its settings from different training seeds.
 
 Frames of one object are near-duplicates of each other, so a binomial interval over frames is too narrow for a
 difference between runs.  Here the unit is the object: the interval of a score, and of the paired difference B − A,
 comes from resampling the test objects with replacement (``evgrasp.metrics.object_bootstrap``, the interval the
-evaluation's tables give "by object"), each object weighted by its frames.  It covers the test objects, not the
+evaluation's tables give "by object"), each object weighted by its frames.  That covers the test objects, not the
 training: two checkpoints of the same settings from different seeds differed by 4.7 points [−9.3, −0.5] on 19 test
-objects (docs/validation_detection.md), so a difference between two settings needs several seeds of each.
+objects (docs/validation_detection.md).  Give a side several runs (comma-separated) and each resample also draws
+that side's runs with replacement (a two-level bootstrap: objects shared by every run, runs within their side), so
+the interval holds the spread between seeds as well; with few runs it still understates that spread (the draw of m
+runs has (m − 1) / m of their variance), so the runs' own scores are printed beside it.
 
     python -m evgrasp.studies.compare A/results.json B/results.json [--names clean,real] [--source gt] [--json F]
+    python -m evgrasp.studies.compare A1/results.json,A2/results.json B1/results.json,B2/results.json
 """
 from __future__ import annotations
 
@@ -20,7 +25,6 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
-from evgrasp.metrics import object_bootstrap
 
 
 def per_object(results: dict, source: str) -> dict:
@@ -35,29 +39,72 @@ def per_object(results: dict, source: str) -> dict:
                          f"{sorted(runs[0]['by_source'])}") from None
 
 
-def compare(a: dict, b: dict, n_boot: int = 10_000, seed: int = 0) -> dict:
-    """Per scorer (the detector and each baseline): A's and B's object-bootstrap intervals and the paired B − A."""
-    if set(a) != set(b):
-        raise ValueError(f"the two evaluations test different objects ({len(set(a) ^ set(b))} not in both); compare "
-                         "runs of the same split and fold on datasets of the same objects")
-    objs = sorted(a)
-    if any(a[o]["frames"] != b[o]["frames"] for o in objs):
+def two_level_bootstrap(a, b, weights, n_boot: int = 10_000, seed: int = 0, level: float = 0.95) -> dict:
+    """Intervals of side A's and side B's mean score and of B − A, for per-run, per-object scores ``a`` (m, K) and
+    ``b`` (n, K) on the same K objects: each resample draws the objects with replacement (the same draw for every
+    run, frame-weighted by ``weights``) and then each side's runs with replacement.  {"a", "b", "b_minus_a"}: (mean,
+    lower, upper).  With one run per side this is ``object_bootstrap`` of the paired difference, draw for draw."""
+    a, b, w = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float)), np.asarray(weights, float)
+    k = w.shape[0]
+    if a.shape[1] != k or b.shape[1] != k or k < 2 or (w <= 0).any():
+        raise ValueError(f"need a score per run and object and a positive weight per object, at least two objects; "
+                         f"got {a.shape} and {b.shape} scores and {w.shape} weights")
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, k, (n_boot, k))  # first, as object_bootstrap draws it
+    runs = {s: rng.integers(0, len(x), (n_boot, len(x))) for s, x in (("a", a), ("b", b))}
+    wp = w[pick]
+    boot, point = {}, {}
+    for s, x in (("a", a), ("b", b)):
+        per_run = np.einsum("rbk,bk->br", x[:, pick], wp) / wp.sum(1, keepdims=True)  # (n_boot, runs)
+        boot[s] = np.take_along_axis(per_run, runs[s], 1).mean(1)
+        point[s] = float((x @ w).mean() / w.sum())
+    boot["b_minus_a"], point["b_minus_a"] = boot["b"] - boot["a"], point["b"] - point["a"]
+    q = [(1 - level) / 2, (1 + level) / 2]
+    return {s: (point[s], *(float(v) for v in np.quantile(boot[s], q))) for s in boot}
+
+
+def _runs(side, name: str) -> list:
+    """A side's per-object dicts (one dict: one run), checked to test the same objects and frames."""
+    side = [side] if isinstance(side, dict) else list(side)
+    if not side:
+        raise ValueError(f"side {name} has no runs")
+    for r in side[1:]:
+        if set(r) != set(side[0]) or any(r[o]["frames"] != side[0][o]["frames"] for o in r):
+            raise ValueError(f"the runs of side {name} test different objects or frames; give a side runs of one "
+                             "split and fold on the same dataset")
+    return side
+
+
+def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """Per scorer (the detector and each baseline): A's and B's intervals and the paired B − A.  ``a`` and ``b``:
+    one evaluation's per-object scores (:func:`per_object`) or a list of them (runs of one setting from different
+    training seeds), resampled as :func:`two_level_bootstrap` does."""
+    a, b = _runs(a, "A"), _runs(b, "B")
+    if set(a[0]) != set(b[0]):
+        raise ValueError(f"the two evaluations test different objects ({len(set(a[0]) ^ set(b[0]))} not in both); "
+                         "compare runs of the same split and fold on datasets of the same objects")
+    objs = sorted(a[0])
+    if any(a[0][o]["frames"] != b[0][o]["frames"] for o in objs):
         raise ValueError("the two evaluations test different frames of the same objects; build both datasets with "
                          "the same protocol")
-    w = np.array([a[o]["frames"] for o in objs])
-    out = {"n_objects": len(objs), "n_frames": int(w.sum())}
-    scorers = [k for k in a[objs[0]] if k != "frames"]
+    w = np.array([a[0][o]["frames"] for o in objs])
+    out = {"n_objects": len(objs), "n_frames": int(w.sum()), "runs": {"a": len(a), "b": len(b)}}
+    scorers = [k for k in a[0][objs[0]] if k != "frames"]
+    col = {s: {k: np.array([[r[o][k] for o in objs] for r in runs]) for k in scorers} for s, runs in
+           (("a", a), ("b", b))}
     for scorer in scorers:
-        sa, sb = (np.array([r[o][scorer] for o in objs]) for r in (a, b))
-        out[scorer] = {"a": object_bootstrap(sa, w, n_boot, seed), "b": object_bootstrap(sb, w, n_boot, seed),
-                       "b_minus_a": object_bootstrap(sb - sa, w, n_boot, seed),
-                       "objects_b_better": int((sb > sa).sum()), "objects_a_better": int((sa > sb).sum())}
+        sa, sb = col["a"][scorer], col["b"][scorer]
+        boot = two_level_bootstrap(sa, sb, w, n_boot, seed)
+        mean_a, mean_b = sa.mean(0), sb.mean(0)  # per object, over each side's runs
+        out[scorer] = {**boot, "a_runs": list(sa @ w / w.sum()), "b_runs": list(sb @ w / w.sum()),
+                       "objects_b_better": int((mean_b > mean_a).sum()),
+                       "objects_a_better": int((mean_a > mean_b).sum())}
     baselines = [k for k in scorers if k != "detector"]
-    if "detector" in scorers and baselines:  # each run's margin over its best baseline, resampled by object as well
-        for side, r in (("a", a), ("b", b)):
+    if "detector" in scorers and baselines:  # each side's margin over its best baseline, resampled the same way
+        for side in ("a", "b"):
             base = max(baselines, key=lambda k: out[k][side][0])
-            d = np.array([r[o]["detector"] - r[o][base] for o in objs])
-            out[f"margin_{side}"] = {"over": base, "interval": object_bootstrap(d, w, n_boot, seed)}
+            d = col[side]["detector"] - col[side][base]
+            out[f"margin_{side}"] = {"over": base, "interval": two_level_bootstrap(d, d, w, n_boot, seed)["a"]}
     return out
 
 
@@ -67,21 +114,26 @@ def _pct(interval: tuple, sign: str = "") -> str:
 
 
 def table(c: dict, names: tuple[str, str]) -> str:
-    """Markdown: a row per scorer, top-1 (%) [object-bootstrap 95 % interval] of A, B and B − A; then the margins."""
+    """Markdown: a row per scorer, top-1 (%) [95 % interval] of A, B and B − A; then each side's runs and its
+    margin over its best baseline."""
     a, b = names
     rows = [f"| scorer | {a} | {b} | {b} − {a} | objects {b} better / {a} better |", "|---|---|---|---|---|"]
     rows += [f"| {k} | {_pct(v['a'])} | {_pct(v['b'])} | {_pct(v['b_minus_a'], '+')} | {v['objects_b_better']} / "
              f"{v['objects_a_better']} |" for k, v in c.items() if isinstance(v, dict) and "b_minus_a" in v]
-    rows += [f"\n{name}: the detector's margin over its best baseline ({c[f'margin_{side}']['over']}) "
-             f"{_pct(c[f'margin_{side}']['interval'], '+')} points" for side, name in (("a", a), ("b", b))
-             if f"margin_{side}" in c]
+    for side, name in (("a", a), ("b", b)):
+        if c.get("runs", {}).get(side, 1) > 1 and "detector" in c:
+            rows.append(f"\n{name}: {c['runs'][side]} runs, detector "
+                        + ", ".join(f"{100 * x:.1f}" for x in c["detector"][f"{side}_runs"]))
+        if f"margin_{side}" in c:
+            rows.append(f"\n{name}: the detector's margin over its best baseline ({c[f'margin_{side}']['over']}) "
+                        f"{_pct(c[f'margin_{side}']['interval'], '+')} points")
     return "\n".join(rows)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("a", help="results.json of evaluate (one run)")
-    ap.add_argument("b", help="results.json of evaluate (one run, the same test objects)")
+    ap.add_argument("a", help="results.json of evaluate (one run), or several runs of one setting, comma-separated")
+    ap.add_argument("b", help="the same for B (the same test objects)")
     ap.add_argument("--names", default="A,B", help="two names for the table, comma-separated")
     ap.add_argument("--source", default="gt", help="annotation source scored against (gt or tracked)")
     ap.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples")
@@ -91,10 +143,12 @@ def main(argv=None) -> int:
     names = tuple(a.names.split(","))
     if len(names) != 2:
         raise ValueError(f"--names takes two names separated by a comma, got {a.names!r}")
-    res = [per_object(json.loads(Path(p).read_text()), a.source) for p in (a.a, a.b)]
-    c = compare(*res, n_boot=a.boot, seed=a.seed)
+    sides = [[per_object(json.loads(Path(p).read_text()), a.source) for p in s.split(",") if p] for s in (a.a, a.b)]
+    c = compare(*sides, n_boot=a.boot, seed=a.seed)
+    runs = "" if max(c["runs"].values()) == 1 else f", runs resampled within each side ({c['runs']['a']} / " \
+                                                    f"{c['runs']['b']})"
     print(f"{c['n_objects']} test objects, {c['n_frames']} frames; top-1 at (25%, 30°) against '{a.source}', "
-          f"object-bootstrap 95 % intervals ({a.boot} resamples)")
+          f"object-bootstrap 95 % intervals ({a.boot} resamples{runs})")
     print(table(c, names))
     if a.json:
         write_json_atomic(Path(a.json), c, indent=1)
