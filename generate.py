@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import errno
-import json
 import os
 import shlex
 import signal
@@ -80,13 +79,13 @@ def main(argv=None) -> int:
     args = generation_parser().parse_args(argv)
     # Imported after parsing (measured: evgrasp.generation pulls in sim.envs, ~1.1 s): --help and usage errors
     # answer at once.
-    from evgrasp.generation import RunConfig, generate
+    from evgrasp.generation import RunConfig, generate, parse_overrides
 
     def run():
         cfg = RunConfig(preset=args.preset, objects=tuple(args.objects or ()), seed=args.seed,
                         episodes_per_object=args.episodes_per_object, led_periods_us=args.led_periods,
                         lighting=args.lighting, mesh_dir=args.mesh_dir, previews=not args.no_previews,
-                        rig_overrides=_overrides(args.overrides))
+                        rig_overrides=parse_overrides(args.overrides))
         return generate(cfg, args.out, overwrite=args.overwrite, workers=args.workers, ray_address=args.ray,
                         ray_connect_timeout_s=args.ray_timeout_s, command=command)
 
@@ -120,20 +119,6 @@ def _run_reporting_errors(fn, out):
                 else "free space or choose another --out")
         print(f"error: {e.strerror or e} ({getattr(e, 'filename', '') or out}); {hint}", file=sys.stderr)
         return 1, None
-
-
-def _overrides(items) -> tuple:
-    out = []
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set wants FIELD=VALUE, got {item!r}")
-        try:
-            value = json.loads(value)
-        except json.JSONDecodeError:
-            pass
-        out.append((key.strip(), value))
-    return tuple(out)
 
 
 def _verify(argv) -> int:

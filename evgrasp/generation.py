@@ -33,9 +33,9 @@ from sim.envs.grasps import grasp_candidates
 from sim.envs.objects import OBJECT_NAMES, get_object, resolve_objects
 from sim.envs.procedural import is_generated
 
-__all__ = ["RunConfig", "Episode", "GenerationError", "OutputLock", "plan_episodes", "rig_config", "check_run",
-           "run_episode", "generate", "verify", "rebuild_manifest", "load_manifest", "run_config_from_manifest",
-           "file_sha256", "MAX_SEED"]
+__all__ = ["RunConfig", "Episode", "GenerationError", "OutputLock", "plan_episodes", "rig_config", "parse_overrides",
+           "check_run", "run_episode", "generate", "verify", "rebuild_manifest", "load_manifest",
+           "run_config_from_manifest", "file_sha256", "MAX_SEED"]
 
 PRESETS = ("default", "smoke", "paper", "detector")
 MAX_SEED = 2**64 - 1  # run seeds are unsigned 64-bit (numpy SeedSequence entropy, the episode file's run_seed)
@@ -103,6 +103,22 @@ def plan_episodes(cfg: RunConfig) -> list[Episode]:
         names = resolve_objects(list(spec), mesh_dir=cfg.mesh_dir)
     return [Episode(f"{n}-{i:02d}", n, i, episode_seed(cfg.seed, n, i))
             for n in names for i in range(cfg.episodes_per_object)]
+
+
+def parse_overrides(items) -> tuple:
+    """``--set FIELD=VALUE`` texts -> ((field, value), ...), each value JSON-parsed where it parses, else the text
+    (checked against the field by :func:`rig_config`)."""
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set wants FIELD=VALUE, got {item!r}")
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError:
+            pass
+        out.append((key.strip(), value))
+    return tuple(out)
 
 
 def _coerce(name: str, default, value):

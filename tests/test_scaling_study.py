@@ -103,3 +103,30 @@ def test_headline_interval_is_by_object_even_for_older_evaluations():
     assert row["margin_ci95"] == pytest.approx([-0.1, 0.23])
     assert scaling._ci(row) == row["detector_object_ci95"]
     assert scaling._ci({**row, "detector_object_ci95": [float("nan")] * 2}) == [0.5, 0.78]
+
+
+def test_set_values_reach_every_generation_and_must_match_a_finished_pool(tmp_path, monkeypatch):
+    from evgrasp.reproduce import StageFailed
+    calls = []
+
+    def run(cmd, log):
+        calls.append([str(c) for c in cmd])
+        raise StageFailed("stop after the first stage")
+
+    monkeypatch.setattr(scaling, "_run", run)
+    out = tmp_path / "sc"
+    assert scaling.main(["--out", str(out), "--sizes", "3", "--quick", "--set", "periods_per_step=1"]) == 1
+    cmd = calls[0]
+    assert cmd[cmd.index("--objects") + 1] == "gen:0-2"
+    assert [cmd[i + 1] for i, c in enumerate(cmd) if c == "--set"] == ["motion_period_s=0.5", "periods_per_step=1"]
+    # a finished pool (README.md written) generated with other --set values is not taken as done
+    pool = out / "pool"
+    pool.mkdir()
+    (pool / "README.md").write_text("done")
+    (pool / "manifest.json").write_text(json.dumps({"run": {"rig_overrides": [["motion_period_s", 0.5]]},
+                                                    "episodes": {"gen_000000-00": {"object": "gen_000000"}}}))
+    assert scaling._generated(pool, ["gen:0"], ["motion_period_s=0.5"])
+    assert not scaling._generated(pool, ["gen:0-1"], ["motion_period_s=0.5"])  # gen:1 still to record
+    with pytest.raises(ValueError, match=r"generated with --set motion_period_s=0.5, not motion_period_s=0.5 "
+                                         r"periods_per_step=1; give the same --set or another --out"):
+        scaling._generated(pool, ["gen:0"], ["motion_period_s=0.5", "periods_per_step=1"])

@@ -1,7 +1,7 @@
 """The scaling curve: detector accuracy against the number of training objects (docs/validation_detection.md).
 
     python -m evgrasp.studies.scaling --out runs/scaling [--sizes 20,91,300,1000] [--minutes 60] [--workers 2]
-        [--test-generated 40] [--families 20] [--seed 0] [--replicates 20:1,91:1] [--quick]
+        [--test-generated 40] [--families 20] [--seed 0] [--replicates 20:1,91:1] [--set FIELD=VALUE] [--quick]
 
 Training pool: the generated objects gen:0 to gen:(N_max - 1) (sim/envs/procedural.py), recorded with the detector
 preset (the object-only steps, labelled from ground truth; ``generate.py --preset detector``).  Size N learns from
@@ -52,14 +52,21 @@ def test_sets(n_families: int, n_generated: int) -> dict:
             "generated": [f"gen:{TEST_SEED0}-{TEST_SEED0 + n_generated - 1}"]}
 
 
-def _generated(data: Path, objects) -> bool:
+def _generated(data: Path, objects, sets=()) -> bool:
     """Whether DATA's finished generation (README.md written at the end) holds every object of ``objects``: a pool
     grown by a larger ``--sizes`` generates only its new objects (episode seeds depend on the object, not on the
-    list), and its dataset is rebuilt."""
+    list), and its dataset is rebuilt.  ValueError if DATA was generated with other ``--set`` values than ``sets``."""
+    from evgrasp.generation import parse_overrides
     from sim.envs.objects import resolve_objects
     if not (data / "README.md").exists():
         return False
-    have = {e["object"] for e in json.loads((data / "manifest.json").read_text())["episodes"].values()}
+    manifest = json.loads((data / "manifest.json").read_text())
+    had, want = manifest["run"].get("rig_overrides", []), [list(kv) for kv in parse_overrides(sets)]
+    if had != want:
+        given = " ".join(f"{k}={json.dumps(v)}" for k, v in had) or "(none)"
+        raise ValueError(f"{data} was generated with --set {given}, not {' '.join(sets) or '(none)'}; give the same "
+                         "--set or another --out")
+    have = {e["object"] for e in manifest["episodes"].values()}
     return set(resolve_objects(list(objects))) <= have
 
 
@@ -238,6 +245,8 @@ def main(argv=None) -> int:
     ap.add_argument("--replicates", default="",
                     help="SIZE:COUNT,...: train those sizes COUNT more times from seeds seed + 1 ... (run spread)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes, a short motion period and short trainings (tests)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="overrides",
+                    help="generate.py --set for the pool and the test sets, e.g. --set periods_per_step=1")
     a = ap.parse_args(argv)
     sizes = sorted({int(s) for s in str(a.sizes).split(",") if s.strip()})
     if not sizes or sizes[0] < 1:
@@ -250,14 +259,14 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = out / "scaling.log"
     py, s = sys.executable, str(a.seed)
-    short = ["--set", "motion_period_s=0.5"] if a.quick else []
-    sets = {"pool": [f"gen:0-{sizes[-1] - 1}"], **test_sets(a.families or 10**6, a.test_generated)}
+    sets = (["motion_period_s=0.5"] if a.quick else []) + list(a.overrides)
+    objects = {"pool": [f"gen:0-{sizes[-1] - 1}"], **test_sets(a.families or 10**6, a.test_generated)}
     try:
-        for name, objects in sets.items():  # generation and dataset build, each resumable
+        for name, objs in objects.items():  # generation and dataset build, each resumable
             data, ds = out / name, out / f"{name}_ds"
-            if not _generated(data, objects):
-                _run([py, "generate.py", "--preset", "detector", "--objects", *objects, "--out", data, "--seed", s,
-                      "--workers", str(a.workers), "--no-previews", *short], log)
+            if not _generated(data, objs, sets):
+                _run([py, "generate.py", "--preset", "detector", "--objects", *objs, "--out", data, "--seed", s,
+                      "--workers", str(a.workers), "--no-previews", *(x for kv in sets for x in ("--set", kv))], log)
             if not _built(data, ds):
                 _run([py, "-m", "evgrasp.dataset", "build", data / "episodes", ds, "--seed", s, "--workers",
                       str(a.workers)], log)
