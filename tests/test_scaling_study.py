@@ -130,3 +130,19 @@ def test_set_values_reach_every_generation_and_must_match_a_finished_pool(tmp_pa
     with pytest.raises(ValueError, match=r"generated with --set motion_period_s=0.5, not motion_period_s=0.5 "
                                          r"periods_per_step=1; give the same --set or another --out"):
         scaling._generated(pool, ["gen:0"], ["motion_period_s=0.5", "periods_per_step=1"])
+
+
+def test_size_steps_pair_each_size_with_the_next_smaller_by_object():
+    # size 20 scores 0.5 / 0.7 on two objects; size 91 adds 0.10 on both; size 300's two runs add 0.0 and +0.04
+    # to size 91: the object draw cancels in each paired difference, the run draw gives 0, +0.02 or +0.04
+    def row(n, x, y, reps=()):
+        per = {"a": {"frames": 100, "detector": x}, "b": {"frames": 300, "detector": y}}
+        return {"n_objects": n, "per_object": per, **({"replicates": list(reps)} if reps else {})}
+
+    rows = [row(20, 0.5, 0.7), row(91, 0.6, 0.8), row(300, 0.6, 0.8, [row(300, 0.64, 0.84)])]
+    steps = scaling.size_steps(rows)
+    assert [(d["from"], d["to"], d["runs"]) for d in steps] == [(20, 91, [1, 1]), (91, 300, [1, 2])]
+    assert steps[0]["difference"] == pytest.approx([0.1, 0.1, 0.1])
+    assert steps[1]["difference"] == pytest.approx([0.02, 0.0, 0.04])
+    assert scaling._step(steps[1]) == "300 − 91 +2.0 [+0.0, +4.0] (1 / 2 runs)"
+    assert scaling.size_steps([row(20, 0.5, 0.7), {"n_objects": 91}]) == []  # an older evaluation: no per_object

@@ -142,7 +142,24 @@ def collect(out: Path, sizes, replicates=None) -> dict:
             if k:
                 r["replicates"] = [row(run_name(n, i), n, t) for i in range(1, k + 1)]
             rows[t].append(r)
-    return {"sizes": [int(n) for n in sizes], **rows}
+    return {"sizes": [int(n) for n in sizes], **rows, "steps": {t: size_steps(rows[t]) for t in TESTS}}
+
+
+def size_steps(rows: list) -> list:
+    """Each size against the next smaller one on the same test objects, paired by object (evgrasp.studies.compare:
+    the objects resampled, and a size's replicates drawn as its runs): [{"from": N, "to": M, "runs": [k, l],
+    "difference": (M − N, lower, upper)}]; sizes whose evaluations have no per-object scores are left out."""
+    from evgrasp.studies.compare import compare
+    have = [r for r in rows if "per_object" in r and all("per_object" in x for x in r.get("replicates", []))]
+    out = []
+    for a, b in zip(have, have[1:]):
+        side_a, side_b = ([x["per_object"] for x in [r] + r.get("replicates", [])] for r in (a, b))
+        if len(side_a[0]) < 2:
+            continue
+        d = compare(side_a, side_b)["detector"]["b_minus_a"]
+        out.append({"from": a["n_objects"], "to": b["n_objects"], "runs": [len(side_a), len(side_b)],
+                    "difference": list(d)})
+    return out
 
 
 def _ci(row: dict) -> list:
@@ -153,6 +170,11 @@ def _ci(row: dict) -> list:
 
 def _signed(ci) -> str:
     return "" if ci is None or not np.isfinite(ci[0]) else f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
+
+
+def _step(d: dict) -> str:
+    runs = f" ({d['runs'][0]} / {d['runs'][1]} runs)" if max(d["runs"]) > 1 else ""
+    return f"{d['to']} − {d['from']} {100 * d['difference'][0]:+.1f}{_signed(d['difference'][1:])}{runs}"
 
 
 def write_outputs(out: Path, summary: dict, command: str) -> None:
@@ -176,6 +198,11 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
                          f"{pct(r.get('nearest_neighbour'))} | "
                          f"{100 * r['margin']:+.1f}{_signed(r.get('margin_ci95'))} |")
         L.append("")
+    for t in TESTS:
+        steps = summary.get("steps", {}).get(t, [])
+        if steps:  # where more objects stop helping: each size against the next smaller, paired by object
+            L += [f"{t}, each size against the next smaller, paired by object (runs of a size drawn within it): "
+                  + "; ".join(map(_step, steps)) + " points.", ""]
     gap = [f"{100 * (f['detector'] - g['detector']):+.1f}" for f, g in zip(summary["families"], summary["generated"])]
     L += ["Families minus generated (points), per size: " + ", ".join(gap) + ".", ""]
     fam = summary["families"]
