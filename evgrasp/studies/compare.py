@@ -78,7 +78,8 @@ def _runs(side, name: str) -> list:
 def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
     """Per scorer (the detector and each baseline): A's and B's intervals and the paired B − A.  ``a`` and ``b``:
     one evaluation's per-object scores (:func:`per_object`) or a list of them (runs of one setting from different
-    training seeds), resampled as :func:`two_level_bootstrap` does."""
+    training seeds), resampled as :func:`two_level_bootstrap` does; objects B better / A better compare the
+    per-object means over each side's runs."""
     a, b = _runs(a, "A"), _runs(b, "B")
     if set(a[0]) != set(b[0]):
         raise ValueError(f"the two evaluations test different objects ({len(set(a[0]) ^ set(b[0]))} not in both); "
