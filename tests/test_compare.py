@@ -110,5 +110,14 @@ def test_cli_takes_several_runs_per_side(tmp_path, capsys):
     assert "| +8.0 [+6.0, +10.0] |" in out  # B - mean(A) = 0.08; one A run drawn twice: 0.10 or 0.06
     other = {"o9": {"frames": 400, "detector": 0.5}}
     (tmp_path / "x.json").write_text(json.dumps({"runs": [{"by_source": {"gt": {"per_object": other}}}]}))
-    with pytest.raises(ValueError, match="runs of side A test different objects"):
+    with pytest.raises(ValueError, match="run 2 of side A tests other objects"):
         main([f"{paths[0]},{tmp_path / 'x.json'}", paths[2]])
+    with pytest.raises(ValueError, match=r"a1\.json: the results have no per-object scores against 'tracked'"):
+        main([f"{paths[0]},{paths[1]}", paths[2], "--source", "tracked"])
+
+
+def test_only_the_scorers_every_run_has_are_compared():
+    a = {o: {"frames": 100, "detector": d, "nearest_neighbour": 0.5} for o, d in (("x", 0.6), ("y", 0.8))}
+    older = {o: {"frames": 100, "detector": v["detector"]} for o, v in a.items()}  # an evaluation without the NN
+    c = compare(a, [a, older], n_boot=200)
+    assert "detector" in c and "nearest_neighbour" not in c and "margin_a" not in c

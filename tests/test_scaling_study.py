@@ -123,13 +123,19 @@ def test_set_values_reach_every_generation_and_must_match_a_finished_pool(tmp_pa
     pool = out / "pool"
     pool.mkdir()
     (pool / "README.md").write_text("done")
-    (pool / "manifest.json").write_text(json.dumps({"run": {"rig_overrides": [["motion_period_s", 0.5]]},
-                                                    "episodes": {"gen_000000-00": {"object": "gen_000000"}}}))
+    episodes = {"gen_000000-00": {"object": "gen_000000"}}
+    (pool / "manifest.json").write_text(json.dumps({"run": {"rig_overrides": [["motion_period_s", 0.5]], "seed": 0},
+                                                    "episodes": episodes}))
     assert scaling._generated(pool, ["gen:0"], ["motion_period_s=0.5"])
     assert not scaling._generated(pool, ["gen:0-1"], ["motion_period_s=0.5"])  # gen:1 still to record
     with pytest.raises(ValueError, match=r"generated with --set motion_period_s=0.5, not motion_period_s=0.5 "
                                          r"periods_per_step=1; give the same --set or another --out"):
         scaling._generated(pool, ["gen:0"], ["motion_period_s=0.5", "periods_per_step=1"])
+    with pytest.raises(ValueError, match="generated with --seed 0, not 3; give the same --seed or another --out"):
+        scaling._generated(pool, ["gen:0"], ["motion_period_s=0.5"], seed=3)
+    (pool / "manifest.json").write_text(json.dumps({"episodes": episodes}))  # as generate.py verify --repair writes it
+    with pytest.raises(ValueError, match="does not record its run"):
+        scaling._generated(pool, ["gen:0"], ["motion_period_s=0.5"])
 
 
 def test_size_steps_pair_each_size_with_the_next_smaller_by_object():
@@ -146,3 +152,24 @@ def test_size_steps_pair_each_size_with_the_next_smaller_by_object():
     assert steps[1]["difference"] == pytest.approx([0.02, 0.0, 0.04])
     assert scaling._step(steps[1]) == "300 − 91 +2.0 [+0.0, +4.0] (1 / 2 runs)"
     assert scaling.size_steps([row(20, 0.5, 0.7), {"n_objects": 91}]) == []  # an older evaluation: no per_object
+    # a test set grown between two sizes' evaluations: the pair is not compared, and the table says so
+    grown = row(91, 0.6, 0.8)
+    grown["per_object"]["c"] = {"frames": 50, "detector": 1.0}
+    (step,) = scaling.size_steps([row(20, 0.5, 0.7), grown])
+    assert step["difference"] is None and "different objects" in step["note"]
+    assert scaling._step(step).startswith("91 − 20 not compared (the two evaluations test different objects")
+
+
+def test_scaling_md_sets_each_size_against_the_next_smaller(tmp_path):
+    def row(n, x, y):
+        per = {"a": {"frames": 100, "detector": x}, "b": {"frames": 100, "detector": y}}
+        return {"n_objects": n, "n_train_frames": 40 * n, "epochs": 1.0, "frames": 200, "detector": (x + y) / 2,
+                "detector_ci95": [0.0, 1.0], "margin": 0.1, "per_object": per}
+
+    rows = [row(20, 0.5, 0.7), row(91, 0.7, 0.9)]
+    summary = {"sizes": [20, 91], "families": rows, "generated": rows,
+               "steps": {t: scaling.size_steps(rows) for t in scaling.TESTS}}
+    scaling.write_outputs(tmp_path, summary, "test")
+    md = (tmp_path / "scaling.md").read_text()
+    assert "families, each size against the next smaller, paired by object (runs of a size drawn within it): " \
+           "91 − 20 +20.0 [+20.0, +20.0] points." in md

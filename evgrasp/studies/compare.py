@@ -9,8 +9,9 @@ evaluation's tables give "by object"), each object weighted by its frames.  That
 training: two checkpoints of the same settings from different seeds differed by 4.7 points [−9.3, −0.5] on 19 test
 objects (docs/validation_detection.md).  Give a side several runs (comma-separated) and each resample also draws
 that side's runs with replacement (a two-level bootstrap: objects shared by every run, runs within their side), so
-the interval holds the spread between seeds as well; with few runs it still understates that spread (the draw of m
-runs has (m − 1) / m of their variance), so the runs' own scores are printed beside it.
+the interval holds the spread between seeds as well.  With few runs it is approximate (the draw of m runs gives the
+seeds' effect (m − 1) / m of its variance, and the object-by-run noise is counted in both draws), so the runs' own
+scores are printed beside it.  Paths may not contain commas.
 
     python -m evgrasp.studies.compare A/results.json B/results.json [--names clean,real] [--source gt] [--json F]
     python -m evgrasp.studies.compare A1/results.json,A2/results.json B1/results.json,B2/results.json
@@ -46,9 +47,14 @@ def two_level_bootstrap(a, b, weights, n_boot: int = 10_000, seed: int = 0, leve
     lower, upper).  With one run per side this is ``object_bootstrap`` of the paired difference, draw for draw."""
     a, b, w = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float)), np.asarray(weights, float)
     k = w.shape[0]
-    if a.shape[1] != k or b.shape[1] != k or k < 2 or (w <= 0).any():
-        raise ValueError(f"need a score per run and object and a positive weight per object, at least two objects; "
-                         f"got {a.shape} and {b.shape} scores and {w.shape} weights")
+    if a.shape[1] != k or b.shape[1] != k or (w <= 0).any():
+        raise ValueError(f"need a score per run and object and a positive weight per object; got {a.shape} and "
+                         f"{b.shape} scores and {w.shape} weights")
+    if k < 2:
+        raise ValueError("an object bootstrap needs at least two test objects; compare evaluations of a split "
+                         "that tests two or more")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
     rng = np.random.default_rng(seed)
     pick = rng.integers(0, k, (n_boot, k))  # first, as object_bootstrap draws it
     runs = {s: rng.integers(0, len(x), (n_boot, len(x))) for s, x in (("a", a), ("b", b))}
@@ -68,10 +74,10 @@ def _runs(side, name: str) -> list:
     side = [side] if isinstance(side, dict) else list(side)
     if not side:
         raise ValueError(f"side {name} has no runs")
-    for r in side[1:]:
+    for i, r in enumerate(side[1:], 2):
         if set(r) != set(side[0]) or any(r[o]["frames"] != side[0][o]["frames"] for o in r):
-            raise ValueError(f"the runs of side {name} test different objects or frames; give a side runs of one "
-                             "split and fold on the same dataset")
+            raise ValueError(f"run {i} of side {name} tests other objects or frames than its first; give a side runs "
+                             "of one split and fold on the same dataset")
     return side
 
 
@@ -90,7 +96,8 @@ def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
                          "the same protocol")
     w = np.array([a[0][o]["frames"] for o in objs])
     out = {"n_objects": len(objs), "n_frames": int(w.sum()), "runs": {"a": len(a), "b": len(b)}}
-    scorers = [k for k in a[0][objs[0]] if k != "frames"]
+    have = [set(r[o]) for r in a + b for o in objs]  # scorers every run has for every object, in A's order
+    scorers = [k for k in a[0][objs[0]] if k != "frames" and all(k in h for h in have)]
     col = {s: {k: np.array([[r[o][k] for o in objs] for r in runs]) for k in scorers} for s, runs in
            (("a", a), ("b", b))}
     for scorer in scorers:
@@ -102,10 +109,11 @@ def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
                        "objects_a_better": int((mean_a > mean_b).sum())}
     baselines = [k for k in scorers if k != "detector"]
     if "detector" in scorers and baselines:  # each side's margin over its best baseline, resampled the same way
-        for side in ("a", "b"):
+        for side, other in (("a", "b"), ("b", "a")):
             base = max(baselines, key=lambda k: out[k][side][0])
-            d = col[side]["detector"] - col[side][base]
-            out[f"margin_{side}"] = {"over": base, "interval": two_level_bootstrap(d, d, w, n_boot, seed)["a"]}
+            d = {side: col[side]["detector"] - col[side][base], other: col[other]["detector"]}  # the same run draws
+            out[f"margin_{side}"] = {"over": base, "interval": two_level_bootstrap(d["a"], d["b"], w, n_boot,
+                                                                                   seed)[side]}
     return out
 
 
@@ -131,6 +139,13 @@ def table(c: dict, names: tuple[str, str]) -> str:
     return "\n".join(rows)
 
 
+def _read(path: str, source: str) -> dict:
+    try:
+        return per_object(json.loads(Path(path).read_text()), source)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("a", help="results.json of evaluate (one run), or several runs of one setting, comma-separated")
@@ -144,7 +159,7 @@ def main(argv=None) -> int:
     names = tuple(a.names.split(","))
     if len(names) != 2:
         raise ValueError(f"--names takes two names separated by a comma, got {a.names!r}")
-    sides = [[per_object(json.loads(Path(p).read_text()), a.source) for p in s.split(",") if p] for s in (a.a, a.b)]
+    sides = [[_read(p, a.source) for p in s.split(",") if p] for s in (a.a, a.b)]
     c = compare(*sides, n_boot=a.boot, seed=a.seed)
     runs = "" if max(c["runs"].values()) == 1 else f", runs resampled within each side ({c['runs']['a']} / " \
                                                     f"{c['runs']['b']})"

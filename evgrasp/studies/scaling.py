@@ -19,6 +19,10 @@ from, each scored at the headline label density against exact labels, with the b
 order and augmentation; the same frames), so that the difference between sizes can be set against the spread
 between runs of one size, which the binomial intervals over test frames do not hold.
 
+Each size is also set against the next smaller one, paired by object on the same test frames (``size_steps``, a
+size's replicates drawn as its runs): where more objects stop helping.  ``--set FIELD=VALUE`` goes to every
+generation (pool and test sets); a finished pool of another seed or other ``--set`` values is an error.
+
 Writes OUT/scaling.json, OUT/scaling.md and OUT/scaling.png.  Every stage is resumable (skipped when its output
 exists); the same seed gives the same episodes, datasets and splits whatever the workers.
 """
@@ -37,7 +41,7 @@ from evgrasp.io import write_json_atomic, write_text_atomic
 from evgrasp.metrics import MISS_MODES, object_intervals
 from evgrasp.reproduce import StageFailed, _run, _run_parallel
 
-__all__ = ["TEST_SEED0", "test_sets", "run_name", "parse_replicates", "collect", "write_outputs", "main"]
+__all__ = ["TEST_SEED0", "test_sets", "run_name", "parse_replicates", "collect", "size_steps", "write_outputs", "main"]
 
 TEST_SEED0 = 900_000  # the generated test objects' first seed, far from any training pool's
 TESTS = ("families", "generated")
@@ -52,16 +56,24 @@ def test_sets(n_families: int, n_generated: int) -> dict:
             "generated": [f"gen:{TEST_SEED0}-{TEST_SEED0 + n_generated - 1}"]}
 
 
-def _generated(data: Path, objects, sets=()) -> bool:
+def _generated(data: Path, objects, sets=(), seed: int = 0) -> bool:
     """Whether DATA's finished generation (README.md written at the end) holds every object of ``objects``: a pool
     grown by a larger ``--sizes`` generates only its new objects (episode seeds depend on the object, not on the
-    list), and its dataset is rebuilt.  ValueError if DATA was generated with other ``--set`` values than ``sets``."""
+    list), and its dataset is rebuilt.  ValueError if DATA was generated with another seed or other ``--set``
+    values than ``sets``."""
     from evgrasp.generation import parse_overrides
     from sim.envs.objects import resolve_objects
     if not (data / "README.md").exists():
         return False
     manifest = json.loads((data / "manifest.json").read_text())
-    had, want = manifest["run"].get("rig_overrides", []), [list(kv) for kv in parse_overrides(sets)]
+    run = manifest.get("run")
+    if run is None:
+        raise ValueError(f"{data}/manifest.json does not record its run (rebuilt from the files?), so its seed and "
+                         "--set values are unknown; regenerate it or give another --out")
+    if run.get("seed") != seed:
+        raise ValueError(f"{data} was generated with --seed {run.get('seed')}, not {seed}; give the same --seed or "
+                         "another --out")
+    had, want = run.get("rig_overrides", []), [list(kv) for kv in parse_overrides(sets)]
     if had != want:
         given = " ".join(f"{k}={json.dumps(v)}" for k, v in had) or "(none)"
         raise ValueError(f"{data} was generated with --set {given}, not {' '.join(sets) or '(none)'}; give the same "
@@ -126,8 +138,9 @@ def _epochs_seen(run_dir: Path, n_train: int) -> float:
 
 
 def collect(out: Path, sizes, replicates=None) -> dict:
-    """{"sizes": [...], "families": [row per size], "generated": [...]} from OUT/eval/<run>_<test>/results.json;
-    a size with replicates lists their rows under "replicates" (the first run's seed + k, k = 1, 2, ...)."""
+    """{"sizes": [...], "families": [row per size], "generated": [...], "steps": {test: size_steps(rows)}} from
+    OUT/eval/<run>_<test>/results.json; a size with replicates lists their rows under "replicates" (the first run's
+    seed + k, k = 1, 2, ...)."""
     def row(name, n, t):
         res = json.loads((out / "eval" / f"{name}_{t}" / "results.json").read_text())
         fin = json.loads((out / "runs" / name / "finished.json").read_text())
@@ -148,17 +161,23 @@ def collect(out: Path, sizes, replicates=None) -> dict:
 def size_steps(rows: list) -> list:
     """Each size against the next smaller one on the same test objects, paired by object (evgrasp.studies.compare:
     the objects resampled, and a size's replicates drawn as its runs): [{"from": N, "to": M, "runs": [k, l],
-    "difference": (M − N, lower, upper)}]; sizes whose evaluations have no per-object scores are left out."""
+    "difference": [M − N, lower, upper]}].  Runs without per-object scores (older evaluations) are left out, and
+    so is a size with none; a pair evaluated on different test frames (a test set grown in between) gets
+    "difference": None and a "note"; fewer than two test objects: no steps."""
     from evgrasp.studies.compare import compare
-    have = [r for r in rows if "per_object" in r and all("per_object" in x for x in r.get("replicates", []))]
+    sides = [(r["n_objects"], [x["per_object"] for x in [r] + r.get("replicates", []) if "per_object" in x])
+             for r in rows]
+    sides = [(n, runs) for n, runs in sides if runs]
     out = []
-    for a, b in zip(have, have[1:]):
-        side_a, side_b = ([x["per_object"] for x in [r] + r.get("replicates", [])] for r in (a, b))
-        if len(side_a[0]) < 2:
+    for (na, a), (nb, b) in zip(sides, sides[1:]):
+        if len(a[0]) < 2:
             continue
-        d = compare(side_a, side_b)["detector"]["b_minus_a"]
-        out.append({"from": a["n_objects"], "to": b["n_objects"], "runs": [len(side_a), len(side_b)],
-                    "difference": list(d)})
+        step = {"from": na, "to": nb, "runs": [len(a), len(b)]}
+        try:
+            step["difference"] = list(compare(a, b)["detector"]["b_minus_a"])
+        except ValueError as e:  # other objects or frames: not comparable
+            step.update(difference=None, note=str(e).split(";")[0])
+        out.append(step)
     return out
 
 
@@ -173,6 +192,8 @@ def _signed(ci) -> str:
 
 
 def _step(d: dict) -> str:
+    if d["difference"] is None:
+        return f"{d['to']} − {d['from']} not compared ({d['note']}; delete OUT/eval/n{d['from']}_* to re-evaluate)"
     runs = f" ({d['runs'][0]} / {d['runs'][1]} runs)" if max(d["runs"]) > 1 else ""
     return f"{d['to']} − {d['from']} {100 * d['difference'][0]:+.1f}{_signed(d['difference'][1:])}{runs}"
 
@@ -291,7 +312,7 @@ def main(argv=None) -> int:
     try:
         for name, objs in objects.items():  # generation and dataset build, each resumable
             data, ds = out / name, out / f"{name}_ds"
-            if not _generated(data, objs, sets):
+            if not _generated(data, objs, sets, a.seed):
                 _run([py, "generate.py", "--preset", "detector", "--objects", *objs, "--out", data, "--seed", s,
                       "--workers", str(a.workers), "--no-previews", *(x for kv in sets for x in ("--set", kv))], log)
             if not _built(data, ds):
