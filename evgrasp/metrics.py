@@ -29,7 +29,7 @@ __all__ = [
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
     "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary", "acceptance_summary",
-    "MISS_MODES", "miss_modes", "miss_summary", "object_bootstrap", "object_intervals",
+    "MISS_MODES", "miss_modes", "miss_summary", "object_bootstrap", "two_level_bootstrap", "object_intervals",
 ]
 
 # Table I: Jaccard thresholds at a 30° angle threshold; Table II: angle thresholds at 25% Jaccard.
@@ -331,17 +331,47 @@ def object_bootstrap(scores, weights, n_boot: int = 10_000, seed: int = 0,
                      level: float = 0.95) -> tuple[float, float, float]:
     """(weighted mean, lower, upper): the percentile interval of the frame-weighted mean of per-object ``scores``
     over ``n_boot`` resamples of the objects with replacement (a cluster bootstrap: frames of one object are
-    near-duplicates, so :func:`binomial_ci` over frames is too narrow for what another set of objects would give)."""
+    near-duplicates, so :func:`binomial_ci` over frames is too narrow for what another set of objects would give).
+    One run of :func:`two_level_bootstrap`."""
     s, w = np.asarray(scores, float), np.asarray(weights, float)
     if s.ndim != 1 or s.shape != w.shape or len(s) < 2 or (w <= 0).any():
         raise ValueError(f"need one score and one positive weight per object, at least two objects; got "
                          f"{s.shape} scores and {w.shape} weights")
+    return two_level_bootstrap(s, None, w, n_boot, seed, level)["a"]
+
+
+def two_level_bootstrap(a, b, weights, n_boot: int = 10_000, seed: int = 0, level: float = 0.95) -> dict:
+    """Intervals of side A's and side B's mean score and of B − A, for per-run, per-object scores ``a`` (m, K) and
+    ``b`` (n, K) on the same K objects: each resample draws the objects with replacement (the same draw for every
+    run, frame-weighted by ``weights``) and then each side's runs with replacement.  {"a", "b", "b_minus_a"}: (mean,
+    lower, upper); ``b`` None: {"a"} alone, with the same draws.  With one run per side, "b_minus_a" is
+    :func:`object_bootstrap` of the paired difference, draw for draw."""
+    sides = {"a": np.atleast_2d(np.asarray(a, float))}
+    if b is not None:
+        sides["b"] = np.atleast_2d(np.asarray(b, float))
+    w = np.asarray(weights, float)
+    k = w.shape[0]
+    if any(x.shape[1] != k for x in sides.values()) or (w <= 0).any():
+        raise ValueError(f"need a score per run and object and a positive weight per object; got "
+                         f"{[x.shape for x in sides.values()]} scores and {w.shape} weights")
+    if k < 2:
+        raise ValueError("an object bootstrap needs at least two test objects; compare evaluations of a split "
+                         "that tests two or more")
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
-    pick = np.random.default_rng(seed).integers(0, len(s), (n_boot, len(s)))
-    boot = (s[pick] * w[pick]).sum(1) / w[pick].sum(1)
-    lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2])
-    return float((s * w).sum() / w.sum()), float(lo), float(hi)
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, k, (n_boot, k))
+    runs = {s: rng.integers(0, len(x), (n_boot, len(x))) for s, x in sides.items()}
+    wp = w[pick]
+    boot, point = {}, {}
+    for s, x in sides.items():
+        per_run = np.einsum("rbk,bk->br", x[:, pick], wp) / wp.sum(1, keepdims=True)  # (n_boot, runs)
+        boot[s] = np.take_along_axis(per_run, runs[s], 1).mean(1)
+        point[s] = float((x @ w).mean() / w.sum())
+    if b is not None:
+        boot["b_minus_a"], point["b_minus_a"] = boot["b"] - boot["a"], point["b"] - point["a"]
+    q = [(1 - level) / 2, (1 + level) / 2]
+    return {s: (point[s], *(float(v) for v in np.quantile(boot[s], q))) for s in boot}
 
 
 def object_intervals(per_object: dict, margin_over: str | None = None, n_boot: int = 10_000,

@@ -26,6 +26,7 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
+from evgrasp.metrics import two_level_bootstrap
 
 
 def per_object(results: dict, source: str) -> dict:
@@ -40,33 +41,11 @@ def per_object(results: dict, source: str) -> dict:
                          f"{sorted(runs[0]['by_source'])}") from None
 
 
-def two_level_bootstrap(a, b, weights, n_boot: int = 10_000, seed: int = 0, level: float = 0.95) -> dict:
-    """Intervals of side A's and side B's mean score and of B − A, for per-run, per-object scores ``a`` (m, K) and
-    ``b`` (n, K) on the same K objects: each resample draws the objects with replacement (the same draw for every
-    run, frame-weighted by ``weights``) and then each side's runs with replacement.  {"a", "b", "b_minus_a"}: (mean,
-    lower, upper).  With one run per side this is ``object_bootstrap`` of the paired difference, draw for draw."""
-    a, b, w = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float)), np.asarray(weights, float)
-    k = w.shape[0]
-    if a.shape[1] != k or b.shape[1] != k or (w <= 0).any():
-        raise ValueError(f"need a score per run and object and a positive weight per object; got {a.shape} and "
-                         f"{b.shape} scores and {w.shape} weights")
-    if k < 2:
-        raise ValueError("an object bootstrap needs at least two test objects; compare evaluations of a split "
-                         "that tests two or more")
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level must be in (0, 1), got {level}")
-    rng = np.random.default_rng(seed)
-    pick = rng.integers(0, k, (n_boot, k))  # first, as object_bootstrap draws it
-    runs = {s: rng.integers(0, len(x), (n_boot, len(x))) for s, x in (("a", a), ("b", b))}
-    wp = w[pick]
-    boot, point = {}, {}
-    for s, x in (("a", a), ("b", b)):
-        per_run = np.einsum("rbk,bk->br", x[:, pick], wp) / wp.sum(1, keepdims=True)  # (n_boot, runs)
-        boot[s] = np.take_along_axis(per_run, runs[s], 1).mean(1)
-        point[s] = float((x @ w).mean() / w.sum())
-    boot["b_minus_a"], point["b_minus_a"] = boot["b"] - boot["a"], point["b"] - point["a"]
-    q = [(1 - level) / 2, (1 + level) / 2]
-    return {s: (point[s], *(float(v) for v in np.quantile(boot[s], q))) for s in boot}
+def _differs(r: dict, ref: dict) -> str | None:
+    """How two evaluations' per-object scores differ in what they test: "objects", "frames" or None."""
+    if set(r) != set(ref):
+        return "objects"
+    return "frames" if any(r[o]["frames"] != ref[o]["frames"] for o in r) else None
 
 
 def _runs(side, name: str) -> list:
@@ -75,7 +54,7 @@ def _runs(side, name: str) -> list:
     if not side:
         raise ValueError(f"side {name} has no runs")
     for i, r in enumerate(side[1:], 2):
-        if set(r) != set(side[0]) or any(r[o]["frames"] != side[0][o]["frames"] for o in r):
+        if _differs(r, side[0]):
             raise ValueError(f"run {i} of side {name} tests other objects or frames than its first; give a side runs "
                              "of one split and fold on the same dataset")
     return side
@@ -87,13 +66,14 @@ def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
     training seeds), resampled as :func:`two_level_bootstrap` does; objects B better / A better compare the
     per-object means over each side's runs."""
     a, b = _runs(a, "A"), _runs(b, "B")
-    if set(a[0]) != set(b[0]):
+    differs = _differs(b[0], a[0])
+    if differs == "objects":
         raise ValueError(f"the two evaluations test different objects ({len(set(a[0]) ^ set(b[0]))} not in both); "
                          "compare runs of the same split and fold on datasets of the same objects")
-    objs = sorted(a[0])
-    if any(a[0][o]["frames"] != b[0][o]["frames"] for o in objs):
+    if differs == "frames":
         raise ValueError("the two evaluations test different frames of the same objects; build both datasets with "
                          "the same protocol")
+    objs = sorted(a[0])
     w = np.array([a[0][o]["frames"] for o in objs])
     out = {"n_objects": len(objs), "n_frames": int(w.sum()), "runs": {"a": len(a), "b": len(b)}}
     have = [set(r[o]) for r in a + b for o in objs]  # scorers every run has for every object, in A's order
@@ -109,11 +89,11 @@ def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
                        "objects_a_better": int((mean_a > mean_b).sum())}
     baselines = [k for k in scorers if k != "detector"]
     if "detector" in scorers and baselines:  # each side's margin over its best baseline, resampled the same way
-        for side, other in (("a", "b"), ("b", "a")):
-            base = max(baselines, key=lambda k: out[k][side][0])
-            d = {side: col[side]["detector"] - col[side][base], other: col[other]["detector"]}  # the same run draws
-            out[f"margin_{side}"] = {"over": base, "interval": two_level_bootstrap(d["a"], d["b"], w, n_boot,
-                                                                                   seed)[side]}
+        base = {side: max(baselines, key=lambda k: out[k][side][0]) for side in ("a", "b")}
+        d = {side: col[side]["detector"] - col[side][base[side]] for side in base}
+        margins = two_level_bootstrap(d["a"], d["b"], w, n_boot, seed)  # each side's own run draws
+        for side in base:
+            out[f"margin_{side}"] = {"over": base[side], "interval": margins[side]}
     return out
 
 
