@@ -349,6 +349,41 @@ def test_dataset_file_round_trip(tmp_path):
             np.testing.assert_allclose(got, np.stack(want + [g["gt/good"][j]]))
 
 
+def test_frames_from_a_cache_are_copied_compressed_and_give_the_same_file(tmp_path, monkeypatch):
+    """Assembly copies a cache's compressed frame chunks as they are: the file is byte for byte the one written
+    from the decompressed array (HDF5 compressing each chunk itself), and so is one from a cache of another
+    chunking (written before caches had one chunk per frame), which takes the block copy."""
+    from evgrasp.dataset.format import CacheFile, DatasetWriter, _FRAME_CHUNKS, write_cache
+    merged, frames, grasps = _arrays(np.random.default_rng(3))
+    merged[::7] = 0  # chunks of different compressed sizes
+    write_cache(tmp_path / "c.h5", {"frames/merged": merged}, {})
+    with h5py.File(tmp_path / "old.h5", "w") as f:
+        f.create_dataset("frames/merged", data=merged, chunks=(64,) + merged.shape[1:], **_FRAME_CHUNKS)
+
+    def write(name, src):
+        kw = dict(n_frames=len(merged), height=merged.shape[1], width=merged.shape[2], max_grasps=3,
+                  episodes=["a-00", "b-00"], objects=["a", "b"], attrs={})
+        (tmp_path / name).mkdir()
+        with DatasetWriter(tmp_path / name, **kw) as w:
+            w.put(0, src, frames, grasps)
+            return w.close().read_bytes()
+
+    plain = write("plain", merged)
+    with CacheFile(tmp_path / "c.h5") as c:
+        src = c.dataset("frames/merged")
+        assert src.chunks == (1,) + merged.shape[1:]
+        with monkeypatch.context() as m:  # not one frame decompressed
+            m.setattr(h5py.Dataset, "__getitem__", lambda *a: pytest.fail("the cache's frames were decompressed"))
+            raw = write("raw", src)
+        assert raw == plain
+    with CacheFile(tmp_path / "old.h5") as c:
+        assert write("blocks", c.dataset("frames/merged")) == plain
+    with h5py.File(tmp_path / "raw" / "dataset.h5") as f, h5py.File(tmp_path / "c.h5") as c:
+        np.testing.assert_array_equal(f["frames/merged"][()], merged)
+        assert f["frames/merged"].id.read_direct_chunk((8, 0, 0, 0)) == c["frames/merged"].id.read_direct_chunk(
+            (8, 0, 0, 0))
+
+
 def test_positive_corners_hand_worked():
     from evgrasp.dataset.format import positive_corners
     A, B, C, D = (grasp_to_corners(np.array([10.0 * i, 5, 4, 2, 0])) for i in range(1, 5))

@@ -29,6 +29,30 @@ _FRAME_FIELDS = (("t0_us", np.int64), ("t1_us", np.int64), ("episode", np.int32)
 _COPY_BLOCK = 256  # frames per copy: bounded memory, and the slab size of :meth:`DatasetFile.frames`
 
 
+def _frame_layout(shape) -> dict:
+    """create_dataset options of stored merged frames (N, H, W, C): one compressed chunk per frame, the same in the
+    build caches and in ``dataset.h5``, so that assembly copies the compressed chunks (:func:`_copy_frames`)."""
+    return dict(chunks=(1,) + tuple(int(s) for s in shape[1:]), **_FRAME_CHUNKS) if shape[0] else {}
+
+
+def _copy_frames(dst, i0: int, src) -> None:
+    """dst[i0:i0 + len(src)] = src.  An h5py dataset of the same chunks and filters (a cache written by this
+    version) is copied chunk by chunk still compressed: the bytes a recompression would give (the same zlib, level
+    and shuffle), without it.  Anything else (an array, an older cache) is written in blocks of _COPY_BLOCK."""
+    n = len(src)
+    raw = (isinstance(src, h5py.Dataset) and src.chunks == dst.chunks and src.dtype == dst.dtype
+           and (src.compression, src.compression_opts, src.shuffle, src.fletcher32, src.scaleoffset)
+           == (dst.compression, dst.compression_opts, dst.shuffle, dst.fletcher32, dst.scaleoffset))
+    if raw:
+        rest = (0,) * (len(src.shape) - 1)
+        for j in range(n):
+            mask, chunk = src.id.read_direct_chunk((j,) + rest)
+            dst.id.write_direct_chunk((i0 + j,) + rest, chunk, mask)
+        return
+    for j in range(0, n, _COPY_BLOCK):
+        dst[i0 + j:i0 + min(n, j + _COPY_BLOCK)] = src[j:j + _COPY_BLOCK]
+
+
 def positive_corners(good, multi, multi_good, max_multi: int | None = None) -> np.ndarray:
     """The positive (good) grasps of one frame: (G', 4, 2) float64 = ``multi[multi_good]`` followed by the single
     ``good`` grasp, rows with a NaN corner dropped.
@@ -103,8 +127,7 @@ class DatasetWriter:
         f.create_dataset("episodes", data=np.array(list(episodes), dtype=object), dtype=str_dt)
         f.create_dataset("objects", data=np.array(list(objects), dtype=object), dtype=str_dt)
         fr = f.create_group("frames")
-        fr.create_dataset("merged", shape=(N, H, W, C), dtype=np.uint8,
-                          chunks=(1, H, W, C) if N else None, **(_FRAME_CHUNKS if N else {}))
+        fr.create_dataset("merged", shape=(N, H, W, C), dtype=np.uint8, **_frame_layout((N, H, W, C)))
         for name, dt in _FRAME_FIELDS:
             fr.create_dataset(name, shape=(N,), dtype=dt)
         for src in self.sources:
@@ -116,13 +139,12 @@ class DatasetWriter:
 
     def put(self, i0: int, merged, frames: dict, grasps: dict) -> None:
         """Write frames [i0, i0 + n).  merged: (n, H, W, C) uint8, any sliceable (an open cache's dataset is
-        copied in blocks); frames: {t0_us, t1_us, lighting, episode, object} (n,) arrays or scalars;
+        copied chunk by chunk, :func:`_copy_frames`); frames: {t0_us, t1_us, lighting, episode, object} (n,) arrays or scalars;
         grasps: {"<source>/<good|bad|multi|multi_good>": array} for each written source, multi (n, G_e <= G, 4, 2)."""
         fr = self.f["frames"]
         n = len(merged)
         sl = slice(i0, i0 + n)
-        for j in range(0, n, _COPY_BLOCK):
-            fr["merged"][i0 + j:i0 + min(n, j + _COPY_BLOCK)] = merged[j:j + _COPY_BLOCK]
+        _copy_frames(fr["merged"], i0, merged)
         for name in ("t0_us", "t1_us", "lighting", "episode", "object"):
             fr[name][sl] = frames[name]
         for src in self.sources:
@@ -319,7 +341,7 @@ def write_cache(path, res: dict, attrs: dict) -> None:
     with h5py.File(tmp, "w") as f:
         for k, v in res.items():
             if isinstance(v, np.ndarray):
-                kw = _FRAME_CHUNKS if k == "frames/merged" and v.size else {}
+                kw = _frame_layout(v.shape) if k == "frames/merged" and v.size else {}
                 f.create_dataset(k, data=v, **kw)
             else:
                 f.attrs[k] = v
