@@ -28,7 +28,7 @@ __all__ = [
     "TABLE1_JACCARDS", "TABLE1_ANGLE_DEG", "TABLE2_ANGLES_DEG", "TABLE2_JACCARD",
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
-    "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary", "acceptance_summary",
+    "pct_interval", "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary", "acceptance_summary",
     "MISS_MODES", "miss_modes", "miss_summary", "object_bootstrap", "two_level_bootstrap", "object_intervals",
 ]
 
@@ -325,6 +325,13 @@ def binomial_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     centre = (k + z * z / 2) / (n + z * z)
     half = z / (n + z * z) * np.sqrt(k * (n - k) / n + z * z / 4)
     return max(0.0, float(centre - half)), min(1.0, float(centre + half))
+
+
+def pct_interval(ci, sign: str = "") -> str:
+    """An interval of fractions as "[lo, hi]" in % to one decimal ("-" for None or NaN bounds); ``sign="+"`` writes
+    the signs of a difference."""
+    lo, hi = ci if ci is not None else (float("nan"),) * 2
+    return "-" if not np.isfinite(lo) else f"[{100 * lo:{sign}.1f}, {100 * hi:{sign}.1f}]"
 
 
 def object_bootstrap(scores, weights, n_boot: int = 10_000, seed: int = 0,

@@ -245,3 +245,9 @@ def test_object_intervals_share_the_draws_and_give_the_margin():
     assert one["n_objects"] == 1 and np.isnan(one["detector"]).all() and np.isnan(one["margin"]).all()
     with pytest.raises(ValueError, match="no per-object scores of 'x'"):
         M.object_intervals(po, margin_over="x")
+
+
+def test_pct_interval_hand_worked():
+    assert M.pct_interval((0.1234, 0.5)) == "[12.3, 50.0]"
+    assert M.pct_interval((-0.02, 0.031), "+") == "[-2.0, +3.1]"
+    assert M.pct_interval(None) == "-" and M.pct_interval((float("nan"), float("nan")), "+") == "-"

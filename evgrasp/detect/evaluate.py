@@ -191,11 +191,6 @@ def _pct_ci(summary: dict, i: int = 0) -> str:
     return "-" if not np.isfinite(a) else f"{100 * a:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
-def _interval(ci, sign: str = "") -> str:
-    lo, hi = ci if ci is not None else (float("nan"),) * 2
-    return "-" if not np.isfinite(lo) else f"[{100 * lo:{sign}.1f}, {100 * hi:{sign}.1f}]"
-
-
 def _per_object(counts: dict) -> str:
     v = sorted(counts.values())
     return "-" if not v else str(v[0]) if v[0] == v[-1] else f"{v[0]}-{v[-1]} (median {v[len(v) // 2]})"
@@ -207,9 +202,9 @@ def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list,
     d, b, oc = v["detector"], v["baselines"], v.get("object_ci95", {})
     head = (f"| {name} | {run} | {source} | {d['n_images']} | {v['n_without_gt']} | "
             f"{_per_object(v['good_per_object'])} | " + " | ".join(_pct_ci(d, i) for i in range(len(d["accuracy"])))
-            + f" | {_interval(oc.get('detector'))} | {v['best_baseline']} "
+            + f" | {metrics.pct_interval(oc.get('detector'))} | {v['best_baseline']} "
             f"{100 * b[v['best_baseline']]['accuracy'][0]:.1f} | {100 * v['margin']:+.1f} "
-            f"{_interval(oc.get('margin'), '+')} | {_pct_ci(v['bad_accepted'], 0)} | {_pct_ci(v['bad_accepted'], 3)} |")
+            f"{metrics.pct_interval(oc.get('margin'), '+')} | {_pct_ci(v['bad_accepted'], 0)} | {_pct_ci(v['bad_accepted'], 3)} |")
     base = [f"| {name} | {run} | {source} | {n} | " + " | ".join(_pct_ci(b[n], i) for i in (0, 3)) + " |"
             for n in BASELINES if n in b]
     modes = v.get("miss_modes")

@@ -26,7 +26,7 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
-from evgrasp.metrics import two_level_bootstrap
+from evgrasp.metrics import pct_interval, two_level_bootstrap
 
 
 def per_object(results: dict, source: str) -> dict:
@@ -98,8 +98,8 @@ def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
 
 
 def _pct(interval: tuple, sign: str = "") -> str:
-    m, lo, hi = (100 * x for x in interval)
-    return f"{m:{sign}.1f} [{lo:{sign}.1f}, {hi:{sign}.1f}]"
+    """(mean, lo, hi) -> "mean [lo, hi]" in %."""
+    return f"{100 * interval[0]:{sign}.1f} {pct_interval(interval[1:], sign)}"
 
 
 def table(c: dict, names: tuple[str, str]) -> str:

@@ -38,7 +38,7 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic, write_text_atomic
-from evgrasp.metrics import MISS_MODES, object_intervals
+from evgrasp.metrics import MISS_MODES, object_intervals, pct_interval
 from evgrasp.reproduce import StageFailed, _run, _run_parallel
 
 __all__ = ["TEST_SEED0", "test_sets", "run_name", "parse_replicates", "collect", "size_steps", "write_outputs", "main"]
@@ -188,7 +188,9 @@ def _ci(row: dict) -> list:
 
 
 def _signed(ci) -> str:
-    return "" if ci is None or not np.isfinite(ci[0]) else f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
+    """" [+lo, +hi]" in points, "" without an interval."""
+    iv = pct_interval(ci, "+")
+    return "" if iv == "-" else " " + iv
 
 
 def _step(d: dict) -> str:
