@@ -28,7 +28,8 @@ __all__ = [
     "TABLE1_JACCARDS", "TABLE1_ANGLE_DEG", "TABLE2_ANGLES_DEG", "TABLE2_JACCARD",
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
-    "pct_interval", "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary", "acceptance_summary",
+    "pct_interval", "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary",
+    "acceptance_summary",
     "MISS_MODES", "miss_modes", "miss_summary", "object_bootstrap", "two_level_bootstrap", "object_intervals",
 ]
 

@@ -139,7 +139,8 @@ class DatasetWriter:
 
     def put(self, i0: int, merged, frames: dict, grasps: dict) -> None:
         """Write frames [i0, i0 + n).  merged: (n, H, W, C) uint8, any sliceable (an open cache's dataset is
-        copied chunk by chunk, :func:`_copy_frames`); frames: {t0_us, t1_us, lighting, episode, object} (n,) arrays or scalars;
+        copied chunk by chunk, :func:`_copy_frames`); frames: {t0_us, t1_us, lighting, episode, object} (n,)
+        arrays or scalars;
         grasps: {"<source>/<good|bad|multi|multi_good>": array} for each written source, multi (n, G_e <= G, 4, 2)."""
         fr = self.f["frames"]
         n = len(merged)

@@ -204,7 +204,8 @@ def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list,
             f"{_per_object(v['good_per_object'])} | " + " | ".join(_pct_ci(d, i) for i in range(len(d["accuracy"])))
             + f" | {metrics.pct_interval(oc.get('detector'))} | {v['best_baseline']} "
             f"{100 * b[v['best_baseline']]['accuracy'][0]:.1f} | {100 * v['margin']:+.1f} "
-            f"{metrics.pct_interval(oc.get('margin'), '+')} | {_pct_ci(v['bad_accepted'], 0)} | {_pct_ci(v['bad_accepted'], 3)} |")
+            f"{metrics.pct_interval(oc.get('margin'), '+')} | {_pct_ci(v['bad_accepted'], 0)} | "
+            f"{_pct_ci(v['bad_accepted'], 3)} |")
     base = [f"| {name} | {run} | {source} | {n} | " + " | ".join(_pct_ci(b[n], i) for i in (0, 3)) + " |"
             for n in BASELINES if n in b]
     modes = v.get("miss_modes")
