@@ -188,7 +188,7 @@ def _ci(row: dict) -> list:
 
 
 def _signed(ci) -> str:
-    """" [+lo, +hi]" in points, "" without an interval."""
+    """The interval as ' [+lo, +hi]' in points; '' without one."""
     iv = pct_interval(ci, "+")
     return "" if iv == "-" else " " + iv
 
