@@ -144,3 +144,30 @@ def test_recorder_kernels_match_numpy():
     for k in range(4):
         np.testing.assert_array_equal((bits >> k) & 1 == 1, light[k] > 0)
     assert not np.any(bits >> 4)
+
+
+def test_sampling_bench_measures_against_hand_counts():
+    """evgrasp.bench.sampling's measures on hand-made streams: one event moved to the next window counts twice
+    in the windowed counts and not at all over the span; an extra event shows in the event total."""
+    from evgrasp.bench.sampling import compare, count_maps, relative_l1
+    from evgrasp.events import make_events
+
+    W, H = 4, 3
+    ref = make_events([5, 15, 25, 32], [0, 1, 1, 3], [0, 0, 2, 2], [1, 0, 1, 1])
+    maps = count_maps(ref, 0, 40, 10, W, H)
+    assert maps.shape == (4, W * H) and maps.sum() == 4
+    assert maps[0, 0] == 1 and maps[1, 1] == 1 and maps[2, 2 * W + 1] == 1 and maps[3, 2 * W + 3] == 1
+    assert count_maps(ref, 10, 40, 30, W, H).sum() == 3  # the event at t=5 lies before the span
+    moved = make_events([5, 15, 25, 35 + 1], [0, 1, 1, 3], [0, 0, 2, 2], [1, 0, 1, 1])  # still the last window
+    late = make_events([5, 15, 25 + 10, 32], [0, 1, 1, 3], [0, 0, 2, 2], [1, 0, 1, 1])  # third event one window on
+    m = compare(late, ref, 0, 40, W, H, window_us=10)
+    assert m["events"] == 0.0 and m["counts_l1"] == pytest.approx(2 / 4) and m["span_l1"] == 0.0
+    assert compare(moved, ref, 0, 40, W, H, window_us=10)["counts_l1"] == 0.0
+    extra = np.concatenate([ref, make_events([7], [2], [1], [0])])
+    m = compare(np.sort(extra, order="t"), ref, 0, 40, W, H, window_us=10)
+    assert m["events"] == pytest.approx(0.25) and m["counts_l1"] == pytest.approx(0.25)
+    assert m["span_l1"] == pytest.approx(0.25) and m["frames_mad"].shape == (3,) and m["frames_mad"].max() > 0
+    assert np.all(compare(ref, ref, 0, 40, W, H, window_us=10)["frames_mad"] == 0)
+    assert relative_l1(np.zeros(3), np.zeros(3)) == 0.0 and relative_l1([1, 3], [2, 2]) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="no whole window"):
+        count_maps(ref, 0, 5, 10, W, H)

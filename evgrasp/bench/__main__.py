@@ -14,6 +14,7 @@ BENCHES = [
     ("scene rendering and physics", ["-m", "sim.envs.bench"]),
     ("DVS emulator", ["-m", "evgrasp.bench.emulator"]),
     ("recording, end to end", ["-m", "evgrasp.bench.record"]),
+    ("temporal sampling against a dense reference", ["-m", "evgrasp.bench.sampling"]),
     ("transition intervals and filters", ["-m", "evgrasp.tracking.bench"]),
     ("encodings", ["-m", "evgrasp.bench.encode"]),
     ("recording formats", ["-m", "evgrasp.bench.formats"]),
