@@ -28,8 +28,8 @@ __all__ = [
     "TABLE1_JACCARDS", "TABLE1_ANGLE_DEG", "TABLE2_ANGLES_DEG", "TABLE2_JACCARD",
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
-    "pct_interval", "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary", "threshold_summary",
-    "acceptance_summary",
+    "pct_interval", "pct_mean_interval", "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary",
+    "threshold_summary", "acceptance_summary",
     "MISS_MODES", "miss_modes", "miss_summary", "object_bootstrap", "two_level_bootstrap", "object_intervals",
 ]
 
@@ -333,6 +333,11 @@ def pct_interval(ci, sign: str = "") -> str:
     the signs of a difference."""
     lo, hi = ci if ci is not None else (float("nan"),) * 2
     return "-" if not np.isfinite(lo) else f"[{100 * lo:{sign}.1f}, {100 * hi:{sign}.1f}]"
+
+
+def pct_mean_interval(interval, sign: str = "") -> str:
+    """(mean, lo, hi) of fractions -> "mean [lo, hi]" in % to one decimal (:func:`pct_interval`)."""
+    return f"{100 * interval[0]:{sign}.1f} {pct_interval(interval[1:], sign)}"
 
 
 def object_bootstrap(scores, weights, n_boot: int = 10_000, seed: int = 0,

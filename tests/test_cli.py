@@ -25,6 +25,7 @@ def _run(args):
     (["-m", "evgrasp.bench", "no_such_bench"], "unrecognized arguments: no_such_bench"),
     (["-m", "evgrasp.bench.sampling", "--step", "no_such_step"], "--step 'no_such_step' is not a step of this rig"),
     (["-m", "evgrasp.bench.sampling", "--msaa", "-1"], "--msaa at least 0"),
+    (["-m", "evgrasp.studies.folds", "{tmp}/f0.json", "{tmp}/f1.json"], "No such file or directory"),
     (["-m", "evgrasp.studies.antipodal", "{tmp}/no_runs", "{tmp}/no_dataset", "{tmp}/no_episodes"],
      "No such file or directory"),
 ])

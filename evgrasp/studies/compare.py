@@ -26,7 +26,7 @@ import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
-from evgrasp.metrics import pct_interval, two_level_bootstrap
+from evgrasp.metrics import pct_mean_interval, two_level_bootstrap
 
 
 def per_object(results: dict, source: str) -> dict:
@@ -97,17 +97,13 @@ def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
     return out
 
 
-def _pct(interval: tuple, sign: str = "") -> str:
-    """(mean, lo, hi) -> "mean [lo, hi]" in %."""
-    return f"{100 * interval[0]:{sign}.1f} {pct_interval(interval[1:], sign)}"
-
-
 def table(c: dict, names: tuple[str, str]) -> str:
     """Markdown: a row per scorer, top-1 (%) [95 % interval] of A, B and B − A; then each side's runs and its
     margin over its best baseline."""
     a, b = names
     rows = [f"| scorer | {a} | {b} | {b} − {a} | objects {b} better / {a} better |", "|---|---|---|---|---|"]
-    rows += [f"| {k} | {_pct(v['a'])} | {_pct(v['b'])} | {_pct(v['b_minus_a'], '+')} | {v['objects_b_better']} / "
+    pct = pct_mean_interval
+    rows += [f"| {k} | {pct(v['a'])} | {pct(v['b'])} | {pct(v['b_minus_a'], '+')} | {v['objects_b_better']} / "
              f"{v['objects_a_better']} |" for k, v in c.items() if isinstance(v, dict) and "b_minus_a" in v]
     for side, name in (("a", a), ("b", b)):
         if c.get("runs", {}).get(side, 1) > 1 and "detector" in c:
@@ -115,7 +111,7 @@ def table(c: dict, names: tuple[str, str]) -> str:
                         + ", ".join(f"{100 * x:.1f}" for x in c["detector"][f"{side}_runs"]))
         if f"margin_{side}" in c:
             rows.append(f"\n{name}: the detector's margin over its best baseline ({c[f'margin_{side}']['over']}) "
-                        f"{_pct(c[f'margin_{side}']['interval'], '+')} points")
+                        f"{pct_mean_interval(c[f'margin_{side}']['interval'], '+')} points")
     return "\n".join(rows)
 
 

@@ -1,0 +1,120 @@
+"""Folds of one split pooled: the cross-validated score over every test object the folds hold out.
+
+Each fold's evaluation (evaluate's results.json of one run) scores the detector and the baselines on that fold's
+test objects. The folds of a split hold out disjoint objects (splits.json), so their per-object scores pool into
+one test set: every scorer's frame-weighted mean over all the pooled objects, with the object-bootstrap interval
+(``evgrasp.metrics.object_bootstrap``, objects resampled with replacement), and the detector's margin over the
+best pooled baseline, paired by object. Each fold's own score is printed beside it. A family-wise fold holds out
+a few kinds, and which kinds decides much of its score; the pool over folds is what "unseen kinds" means.
+
+    python -m evgrasp.studies.folds F0/results.json F1/results.json [...] [--all-labels] [--source gt] [--json F]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from evgrasp.cli import run_cli
+from evgrasp.io import write_json_atomic
+from evgrasp.metrics import object_bootstrap, pct_mean_interval
+
+__all__ = ["fold_scores", "pool", "table", "main"]
+
+
+def fold_scores(results: dict, source: str = "gt", all_labels: bool = False) -> dict:
+    """{"dataset", "split", "fold", "per_object": {object: {"frames": n, scorer: top-1 at (25 %, 30°)}}} of one
+    evaluation (evaluate's results.json, one run); ``all_labels``: the scores against every labelled grasp."""
+    runs = results["runs"]
+    if len(runs) != 1:
+        raise ValueError(f"the results hold {len(runs)} runs; pool evaluations of one run each (evaluate RUN/last.pt)")
+    r = runs[0]
+    key = "by_source_all_labels" if all_labels else "by_source"
+    if source not in r.get(key, {}):
+        raise ValueError(f"the results have no per-object scores against '{source}'"
+                         f"{' (all labels)' if all_labels else ''}; choose --source from {sorted(r['by_source'])}")
+    return {"dataset": r["dataset"], "split": r["split"], "fold": r["fold"], "per_object": r[key][source]["per_object"]}
+
+
+def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """The folds' per-object scores (:func:`fold_scores`) pooled: per scorer the interval over all objects and each
+    fold's mean; the detector's margin over the best pooled baseline.  The folds must be distinct folds of one split
+    of one dataset, with disjoint test objects."""
+    if len(folds) < 2:
+        raise ValueError("pool needs the evaluations of at least two folds")
+    first = folds[0]
+    for f in folds[1:]:
+        if (f["dataset"], f["split"]) != (first["dataset"], first["split"]):
+            raise ValueError(f"fold {f['fold']} is of {f['split']} on {f['dataset']}, fold {first['fold']} of "
+                             f"{first['split']} on {first['dataset']}; pool folds of one split of one dataset")
+    numbers = [f["fold"] for f in folds]
+    if len(set(numbers)) != len(numbers):
+        raise ValueError(f"a fold is given twice ({numbers}); give each fold's evaluation once")
+    seen: dict = {}
+    for f in folds:
+        for o in f["per_object"]:
+            if o in seen:
+                raise ValueError(f"{o} is a test object of folds {seen[o]} and {f['fold']}; the folds of a split "
+                                 "hold out disjoint objects")
+            seen[o] = f["fold"]
+    have = [set(s) for f in folds for s in f["per_object"].values()]
+    scorers = [k for k in next(iter(first["per_object"].values())) if k != "frames" and all(k in h for h in have)]
+    objs = [(f, o) for f in folds for o in sorted(f["per_object"])]
+    w = np.array([f["per_object"][o]["frames"] for f, o in objs], float)
+    col = {k: np.array([f["per_object"][o][k] for f, o in objs], float) for k in scorers}
+    out = {"dataset": first["dataset"], "split": first["split"], "folds": numbers, "n_objects": len(objs),
+           "n_frames": int(w.sum()), "scorers": {}}
+    for k in scorers:
+        per_fold = []
+        for f in folds:
+            fo = [i for i, (g, _) in enumerate(objs) if g is f]
+            per_fold.append(float(col[k][fo] @ w[fo] / w[fo].sum()))
+        out["scorers"][k] = {"pooled": object_bootstrap(col[k], w, n_boot, seed), "folds": per_fold}
+    baselines = [k for k in scorers if k != "detector"]
+    if "detector" in scorers and baselines:
+        best = max(baselines, key=lambda k: out["scorers"][k]["pooled"][0])
+        out["margin"] = {"over": best, "interval": object_bootstrap(col["detector"] - col[best], w, n_boot, seed)}
+    return out
+
+
+def table(p: dict) -> str:
+    """Markdown: a row per scorer, the pooled top-1 (%) [95 % interval by object] and each fold's; the margin."""
+    folds = p["folds"]
+    rows = [f"{p['split']} folds {', '.join(map(str, folds))} pooled: {p['n_objects']} test objects, "
+            f"{p['n_frames']:,} frames, top-1 at (25 %, 30°), % [object-bootstrap 95 %]", "",
+            "| scorer | pooled | " + " | ".join(f"fold {f}" for f in folds) + " |",
+            "|---|---|" + "---|" * len(folds)]
+    rows += [f"| {k} | {pct_mean_interval(v['pooled'])} | " + " | ".join(f"{100 * x:.1f}" for x in v["folds"])
+             + " |" for k, v in p["scorers"].items()]
+    if "margin" in p:
+        rows += ["", f"The detector's margin over the best pooled baseline ({p['margin']['over']}), paired by object: "
+                     f"{pct_mean_interval(p['margin']['interval'], '+')} points"]
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("results", nargs="+", help="each fold's results.json of evaluate (one run each)")
+    ap.add_argument("--source", default="gt", help="annotation source scored against (gt or tracked)")
+    ap.add_argument("--all-labels", action="store_true", help="the scores against every labelled grasp")
+    ap.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", help="also write the pooled scores here")
+    a = ap.parse_args(argv)
+    folds = []
+    for path in a.results:
+        try:
+            folds.append(fold_scores(json.loads(Path(path).read_text()), a.source, a.all_labels))
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+    p = pool(folds, a.boot, a.seed)
+    print(table(p))
+    if a.json:
+        write_json_atomic(a.json, p)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_cli(main))
