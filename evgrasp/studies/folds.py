@@ -66,11 +66,9 @@ def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     col = {k: np.array([f["per_object"][o][k] for f, o in objs], float) for k in scorers}
     out = {"dataset": first["dataset"], "split": first["split"], "folds": numbers, "n_objects": len(objs),
            "n_frames": int(w.sum()), "scorers": {}}
+    fold_rows = [np.array([g is f for g, _ in objs]) for f in folds]  # each fold's objects among the pooled ones
     for k in scorers:
-        per_fold = []
-        for f in folds:
-            fo = [i for i, (g, _) in enumerate(objs) if g is f]
-            per_fold.append(float(col[k][fo] @ w[fo] / w[fo].sum()))
+        per_fold = [float(col[k][r] @ w[r] / w[r].sum()) for r in fold_rows]
         out["scorers"][k] = {"pooled": object_bootstrap(col[k], w, n_boot, seed), "folds": per_fold}
     baselines = [k for k in scorers if k != "detector"]
     if "detector" in scorers and baselines:
