@@ -189,3 +189,24 @@ def test_two_workers_give_the_same_outcomes(tmp_path):
     jobs = [(read_episode(tmp_path / f"{n}-00.h5"), labels) for n in ("box_00", "cylinder_00")]
     strip = lambda runs: [[{k: v for k, v in o.items() if k != "cpu_s"} for o in r] for r in runs]  # noqa: E731
     assert strip(execute_rectangles(jobs, workers=2)) == strip(execute_rectangles(jobs, workers=1))
+
+
+def test_outcomes_by_object_and_the_weakest_objects():
+    from evgrasp.detect.execute import by_object, detections_markdown, weakest_objects
+    ok, land, miss = {"success": True}, {"success": False, "failure": "landed"}, {"success": False, "failure": "missed"}
+    per = by_object([ok, land, ok, miss, land, ok], ["b", "a", "b", "a", "a", "c"])
+    assert list(per) == ["a", "b", "c"]
+    assert (per["a"]["n"], per["a"]["success"], per["a"]["failures"]) == (3, 0, {"landed": 2, "missed": 1})
+    assert (per["b"]["n"], per["b"]["success"], per["b"]["rate"]) == (2, 2, 1.0) and per["b"]["failures"] == {}
+    assert per["c"]["ci95"] == list(metrics.binomial_ci(1, 1))
+    with pytest.raises(ValueError, match="one name per outcome"):
+        by_object([ok], ["a", "b"])
+    run = {"executed": {"detector": {"by_object": per}}}
+    assert weakest_objects(run, 2) == "a 0/3 (landed 2, missed 1), b 2/2"  # ties broken by name
+    r = metrics.binomial_ci(2, 6)
+    row = {"n": 6, "success": 2, "rate": 2 / 6, "ci95": list(r)}
+    res = {"runs": [{"split_name": "family-wise", "checkpoint": "/x/fold_2/last.pt", "n_frames": 6,
+                     "executed": {"detector": row | {"by_object": per}}, "rectangle": row, "antipodal": row,
+                     "labelled_good": row, "ratio_to_labelled": 1.0}]}
+    assert detections_markdown(res).splitlines()[-1] == \
+        "- family-wise, fold_2: lifted least often: a 0/3 (landed 2, missed 1), b 2/2, c 1/1"

@@ -35,7 +35,8 @@ from sim.envs.gripper import GripperPhysics, GripperScene
 from sim.envs.objects import get_object
 
 __all__ = ["plane_homography", "EpisodeGrasps", "read_episode", "execute_rectangles", "rate", "calibrate",
-           "execute_detections", "calibration_markdown", "calibration_figure", "detections_markdown"]
+           "execute_detections", "calibration_markdown", "calibration_figure", "detections_markdown", "by_object",
+           "weakest_objects"]
 
 
 def plane_homography(world_from_cam, K, z_m: float = 0.0) -> np.ndarray:
@@ -157,6 +158,26 @@ def _failures(outcomes) -> dict:
         if not o["success"]:
             out[o["failure"]] = out.get(o["failure"], 0) + 1
     return out
+
+
+def by_object(outcomes, objects) -> dict:
+    """{object: rate(its outcomes) with its failures} of outcome dicts and their objects' names (same length)."""
+    if len(outcomes) != len(objects):
+        raise ValueError(f"{len(outcomes)} outcomes for {len(objects)} object names; pass one name per outcome")
+    groups: dict = {}
+    for o, name in zip(outcomes, objects):
+        groups.setdefault(str(name), []).append(o)
+    return {name: rate(v) | {"failures": _failures(v)} for name, v in sorted(groups.items())}
+
+
+def weakest_objects(res: dict, n: int = 3) -> str:
+    """The ``n`` test objects whose detector top-1 is lifted least often in one run of execute_detections:
+    "name k/n (failures), ..."."""
+    per = res["executed"]["detector"].get("by_object", {})
+    worst = sorted(per.items(), key=lambda kv: (kv[1]["rate"], kv[0]))[:n]
+    return ", ".join(f"{name} {r['success']}/{r['n']}"
+                     + (" (" + ", ".join(f"{f} {c}" for f, c in sorted(r["failures"].items())) + ")"
+                        if r["failures"] else "") for name, r in worst)
 
 
 def calibrate(episodes_dir, physics: GripperPhysics = GripperPhysics(), workers: int = 1, mesh_dir=None) -> dict:
@@ -303,11 +324,14 @@ def execute_detections(run, dataset_dir, episodes_dir, split=None, fold=None, ev
         specs = {e: episode(e).spec(mesh_dir) for e in eps}
         anti_ok = [len(t) > 0 and is_antipodal(specs[int(info.episode_id[i])], mapped["detector"][k])
                    for k, (i, t) in enumerate(zip(idx, top))]
+        objects = [episode(int(info.episode_id[i])).object_name for i in idx]
         res = {"checkpoint": str(ck_path), "split": sp, "split_name": SPLIT_NAMES.get(sp, sp), "fold": fo,
                "every": every, "n_frames": int(len(idx)), "n_test_frames": int(len(test)),
                "baselines_trained_on": str(train_dir or dataset_dir) if len(train_idx) else None,
-               "executed": {name: rate(v) | {"failures": _failures(v)} for name, v in executed.items()},
-               "rectangle": rate([{"success": b} for b in rect_ok]),
+               "executed": {name: rate(v) | {"failures": _failures(v), "by_object": by_object(v, objects)}
+                            for name, v in executed.items()},
+               "rectangle": rate([{"success": b} for b in rect_ok])
+               | {"by_object": by_object([{"success": b} for b in rect_ok], objects)},
                "antipodal": rate([{"success": b} for b in anti_ok]),
                "labelled_good": rate(labelled) | {"failures": _failures(labelled)}}
         ref = res["labelled_good"]["rate"]
@@ -332,7 +356,9 @@ def detections_markdown(res: dict) -> str:
         lines.append(f"| {r['split_name']} | {Path(r['checkpoint']).parent.name} | {r['n_frames']} | "
                      f"{_pct(ex['detector'])} | {_pct(r['rectangle'])} | {_pct(r['antipodal'])} | "
                      f"{_pct(r['labelled_good'])} | {r['ratio_to_labelled']:.2f} | {base} |")
-    return "\n".join(lines)
+    weakest = [f"- {r['split_name']}, {Path(r['checkpoint']).parent.name}: lifted least often: {weakest_objects(r)}"
+               for r in res["runs"] if r["executed"]["detector"].get("by_object")]
+    return "\n".join(lines + ([""] + weakest if weakest else []))
 
 
 def _physics(a) -> GripperPhysics:
