@@ -199,6 +199,8 @@ def test_outcomes_by_object_and_the_weakest_objects():
     assert (per["a"]["n"], per["a"]["success"], per["a"]["failures"]) == (3, 0, {"landed": 2, "missed": 1})
     assert (per["b"]["n"], per["b"]["success"], per["b"]["rate"]) == (2, 2, 1.0) and per["b"]["failures"] == {}
     assert per["c"]["ci95"] == list(metrics.binomial_ci(1, 1))
+    bare = by_object([{"success": False}, {"success": True}], ["a", "a"])  # verdicts without a failure kind
+    assert (bare["a"]["success"], bare["a"]["failures"]) == (1, {})
     with pytest.raises(ValueError, match="one name per outcome"):
         by_object([ok], ["a", "b"])
     run = {"executed": {"detector": {"by_object": per}}}
@@ -210,3 +212,14 @@ def test_outcomes_by_object_and_the_weakest_objects():
                      "labelled_good": row, "ratio_to_labelled": 1.0}]}
     assert detections_markdown(res).splitlines()[-1] == \
         "- family-wise, fold_2: lifted least often: a 0/3 (landed 2, missed 1), b 2/2, c 1/1"
+    res["runs"][0]["rectangle_vs_executed"] = {"both": 1, "first_only": 3, "second_only": 1, "neither": 1}
+    assert detections_markdown(res).splitlines()[-1].endswith(
+        "; the rectangle metric accepts 3 top-1s the gripper fails and rejects 1 it lifts")
+
+
+def test_agreement_of_two_verdicts():
+    from evgrasp.detect.execute import agreement
+    assert agreement([True, True, False, False, True], [True, False, True, False, True]) == \
+        {"both": 2, "first_only": 1, "second_only": 1, "neither": 1}
+    with pytest.raises(ValueError, match="one verdict per frame"):
+        agreement([True], [True, False])

@@ -36,7 +36,7 @@ from sim.envs.objects import get_object
 
 __all__ = ["plane_homography", "EpisodeGrasps", "read_episode", "execute_rectangles", "rate", "calibrate",
            "execute_detections", "calibration_markdown", "calibration_figure", "detections_markdown", "by_object",
-           "weakest_objects"]
+           "agreement", "weakest_objects"]
 
 
 def plane_homography(world_from_cam, K, z_m: float = 0.0) -> np.ndarray:
@@ -153,9 +153,10 @@ def rate(outcomes) -> dict:
 
 
 def _failures(outcomes) -> dict:
+    """{failure kind: count} of the failed outcomes that name one (a bare verdict, {"success": b}, names none)."""
     out = {}
     for o in outcomes:
-        if not o["success"]:
+        if not o["success"] and "failure" in o:
             out[o["failure"]] = out.get(o["failure"], 0) + 1
     return out
 
@@ -168,6 +169,15 @@ def by_object(outcomes, objects) -> dict:
     for o, name in zip(outcomes, objects):
         groups.setdefault(str(name), []).append(o)
     return {name: rate(v) | {"failures": _failures(v)} for name, v in sorted(groups.items())}
+
+
+def agreement(a, b) -> dict:
+    """How two per-frame verdicts (bools, same frames) agree: {"both", "first_only", "second_only", "neither"}."""
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    if a.shape != b.shape:
+        raise ValueError(f"verdicts of {a.shape} and {b.shape} frames; pass one verdict per frame to both")
+    return {"both": int((a & b).sum()), "first_only": int((a & ~b).sum()), "second_only": int((~a & b).sum()),
+            "neither": int((~a & ~b).sum())}
 
 
 def weakest_objects(res: dict, n: int = 3) -> str:
@@ -333,6 +343,8 @@ def execute_detections(run, dataset_dir, episodes_dir, split=None, fold=None, ev
                "rectangle": rate([{"success": b} for b in rect_ok])
                | {"by_object": by_object([{"success": b} for b in rect_ok], objects)},
                "antipodal": rate([{"success": b} for b in anti_ok]),
+               # per frame: the rectangle metric's verdict against the gripper's (first: rectangle)
+               "rectangle_vs_executed": agreement(rect_ok, [o["success"] for o in executed["detector"]]),
                "labelled_good": rate(labelled) | {"failures": _failures(labelled)}}
         ref = res["labelled_good"]["rate"]
         res["ratio_to_labelled"] = res["executed"]["detector"]["rate"] / ref if ref > 0 else float("nan")
@@ -356,8 +368,16 @@ def detections_markdown(res: dict) -> str:
         lines.append(f"| {r['split_name']} | {Path(r['checkpoint']).parent.name} | {r['n_frames']} | "
                      f"{_pct(ex['detector'])} | {_pct(r['rectangle'])} | {_pct(r['antipodal'])} | "
                      f"{_pct(r['labelled_good'])} | {r['ratio_to_labelled']:.2f} | {base} |")
-    weakest = [f"- {r['split_name']}, {Path(r['checkpoint']).parent.name}: lifted least often: {weakest_objects(r)}"
-               for r in res["runs"] if r["executed"]["detector"].get("by_object")]
+    weakest = []
+    for r in res["runs"]:
+        if not r["executed"]["detector"].get("by_object"):
+            continue
+        line = f"- {r['split_name']}, {Path(r['checkpoint']).parent.name}: lifted least often: {weakest_objects(r)}"
+        if "rectangle_vs_executed" in r:
+            a = r["rectangle_vs_executed"]
+            line += (f"; the rectangle metric accepts {a['first_only']} top-1s the gripper fails and rejects "
+                     f"{a['second_only']} it lifts")
+        weakest.append(line)
     return "\n".join(lines + ([""] + weakest if weakest else []))
 
 
