@@ -61,3 +61,42 @@ def test_cli_pools_the_all_label_scores(tmp_path, capsys):
     assert main([str(p) for p in paths] + ["--all-labels"]) == 0
     out = capsys.readouterr().out
     assert "| detector | 100.0 [100.0, 100.0] | 100.0 | 100.0 |" in out and "(train_mean)" in out
+
+
+def _execution(fold, objects, det, lab, dataset="/d"):
+    """An execute JSON run: per object (successes, grasps) of the detector and of the labelled good grasps."""
+    def block(counts):
+        per = {o: {"success": s, "n": n, "rate": s / n} for o, (s, n) in zip(objects, counts)}
+        s, n = sum(c[0] for c in counts), sum(c[1] for c in counts)
+        return {"success": s, "n": n, "rate": s / n, "by_object": per}
+    d, lb = block(det), block(lab)
+    return {"checkpoint": f"/r/f{fold}/last.pt", "dataset": dataset, "split": "family_wise", "fold": fold,
+            "executed": {"detector": d}, "labelled_good": lb, "ratio_to_labelled": d["rate"] / lb["rate"]}
+
+
+def test_pooled_executions_against_hand_counts_and_the_object_bootstrap():
+    from evgrasp.metrics import object_bootstrap
+    from evgrasp.studies.folds import executed_table, pool_executed
+    runs = [_execution(0, ["a", "b"], [(3, 4), (1, 2)], [(2, 2), (1, 2)]), _execution(1, ["c"], [(2, 2)], [(3, 4)])]
+    p = pool_executed(runs, n_boot=4000, seed=3)
+    det, lab = p["scorers"]["detector"], p["scorers"]["labelled_good"]
+    assert (det["success"], det["n"], lab["success"], lab["n"]) == (6, 8, 6, 8)
+    assert det["rate"][0] == pytest.approx(0.75) and p["ratio"][0] == pytest.approx(1.0)
+    assert det["folds"] == pytest.approx([4 / 6, 1.0]) and p["ratio_folds"] == pytest.approx([(4 / 6) / 0.75, 4 / 3])
+    # a pooled rate is the grasp-weighted mean of the objects' rates: the object bootstrap's, draw for draw
+    assert det["rate"] == pytest.approx(list(object_bootstrap([0.75, 0.5, 1.0], [4, 2, 2], 4000, 3)))
+    assert lab["rate"] == pytest.approx(list(object_bootstrap([1.0, 0.5, 0.75], [2, 2, 4], 4000, 3)))
+    # the ratio on the same draws, by brute force
+    pick = np.random.default_rng(3).integers(0, 3, (4000, 3))
+    ds, dn, ls, ln = (np.array(v, float) for v in ([3, 1, 2], [4, 2, 2], [2, 1, 3], [2, 2, 4]))
+    ratios = [(ds[k].sum() / dn[k].sum()) / (ls[k].sum() / ln[k].sum()) for k in pick]
+    assert p["ratio"][1:] == pytest.approx(list(np.quantile(ratios, [0.025, 0.975])))
+    assert "Ratio of the detector's top-1 to the labelled good grasps: 1.000" in executed_table(p)
+    with pytest.raises(ValueError, match="disjoint objects"):
+        pool_executed([runs[0], _execution(1, ["a"], [(1, 1)], [(1, 1)])])
+    with pytest.raises(ValueError, match="one split of one dataset"):
+        pool_executed([runs[0], _execution(1, ["c"], [(1, 1)], [(1, 1)], dataset="/other")])
+    old = _execution(2, ["d"], [(1, 1)], [(1, 1)])
+    del old["labelled_good"]["by_object"]
+    with pytest.raises(ValueError, match="run evgrasp.detect.execute again"):
+        pool_executed([runs[0], old])

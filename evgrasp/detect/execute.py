@@ -323,19 +323,21 @@ def execute_detections(run, dataset_dir, episodes_dir, split=None, fold=None, ev
                                              episode(e).labels_xy[episode(e).good]])) for e, ks in zip(eps, rows)]
         outs = execute_rectangles(jobs, physics, workers, mesh_dir, Path(ck_path).parent.name)
         executed = {name: [None] * len(idx) for name in names}
-        labelled = []
-        for ks, o in zip(rows, outs):
+        labelled, labelled_objects = [], []
+        for e, ks, o in zip(eps, rows, outs):
             for j, k in enumerate(ks):
                 for q, name in enumerate(names):
                     executed[name][k] = o[j * len(names) + q]
             labelled += o[len(ks) * len(names):]
+            labelled_objects += [episode(e).object_name] * (len(o) - len(ks) * len(names))
         top = preds["detector"]
         rect_ok = [len(t) > 0 and metrics.is_correct(t[0], g) for t, g in zip(top, gts)]
         specs = {e: episode(e).spec(mesh_dir) for e in eps}
         anti_ok = [len(t) > 0 and is_antipodal(specs[int(info.episode_id[i])], mapped["detector"][k])
                    for k, (i, t) in enumerate(zip(idx, top))]
         objects = [episode(int(info.episode_id[i])).object_name for i in idx]
-        res = {"checkpoint": str(ck_path), "split": sp, "split_name": SPLIT_NAMES.get(sp, sp), "fold": fo,
+        res = {"checkpoint": str(ck_path), "dataset": str(Path(dataset_dir).resolve()), "split": sp,
+               "split_name": SPLIT_NAMES.get(sp, sp), "fold": fo,
                "every": every, "n_frames": int(len(idx)), "n_test_frames": int(len(test)),
                "baselines_trained_on": str(train_dir or dataset_dir) if len(train_idx) else None,
                "executed": {name: rate(v) | {"failures": _failures(v), "by_object": by_object(v, objects)}
@@ -345,7 +347,8 @@ def execute_detections(run, dataset_dir, episodes_dir, split=None, fold=None, ev
                "antipodal": rate([{"success": b} for b in anti_ok]),
                # per frame: the rectangle metric's verdict against the gripper's (first: rectangle)
                "rectangle_vs_executed": agreement(rect_ok, [o["success"] for o in executed["detector"]]),
-               "labelled_good": rate(labelled) | {"failures": _failures(labelled)}}
+               "labelled_good": rate(labelled) | {"failures": _failures(labelled),
+                                                  "by_object": by_object(labelled, labelled_objects)}}
         ref = res["labelled_good"]["rate"]
         res["ratio_to_labelled"] = res["executed"]["detector"]["rate"] / ref if ref > 0 else float("nan")
         out["runs"].append(res)

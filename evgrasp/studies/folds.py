@@ -8,6 +8,11 @@ best pooled baseline, paired by object. Each fold's own score is printed beside 
 a few kinds, and which kinds decides much of its score; the pool over folds is what "unseen kinds" means.
 
     python -m evgrasp.studies.folds F0/results.json F1/results.json [...] [--all-labels] [--source gt] [--json F]
+    python -m evgrasp.studies.folds --executed E0.json E1.json [...] [--json F]
+
+``--executed`` pools the folds' executed grasps instead (``evgrasp.detect.execute --json``, one run each): every
+scorer's top-1 lifted over all the pooled frames, the labelled good grasps' rate, and the ratio of the two (the
+detector's over the labels'), each with its object-bootstrap interval.
 """
 from __future__ import annotations
 
@@ -21,7 +26,7 @@ from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import object_bootstrap, pct_mean_interval
 
-__all__ = ["fold_scores", "pool", "table", "main"]
+__all__ = ["fold_scores", "pool", "table", "pool_executed", "executed_table", "main"]
 
 
 def fold_scores(results: dict, source: str = "gt", all_labels: bool = False) -> dict:
@@ -42,16 +47,9 @@ def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     """The folds' per-object scores (:func:`fold_scores`) pooled: per scorer the interval over all objects and each
     fold's mean; the detector's margin over the best pooled baseline.  The folds must be distinct folds of one split
     of one dataset, with disjoint test objects."""
-    if len(folds) < 2:
-        raise ValueError("pool needs the evaluations of at least two folds")
+    _check_folds(folds)
     first = folds[0]
-    for f in folds[1:]:
-        if (f["dataset"], f["split"]) != (first["dataset"], first["split"]):
-            raise ValueError(f"fold {f['fold']} is of {f['split']} on {f['dataset']}, fold {first['fold']} of "
-                             f"{first['split']} on {first['dataset']}; pool folds of one split of one dataset")
     numbers = [f["fold"] for f in folds]
-    if len(set(numbers)) != len(numbers):
-        raise ValueError(f"a fold is given twice ({numbers}); give each fold's evaluation once")
     seen: dict = {}
     for f in folds:
         for o in f["per_object"]:
@@ -92,15 +90,111 @@ def table(p: dict) -> str:
     return "\n".join(rows)
 
 
+def _check_folds(folds: list) -> None:
+    """Distinct folds of one split of one dataset (dicts with "dataset", "split", "fold")."""
+    if len(folds) < 2:
+        raise ValueError("pool needs the evaluations of at least two folds")
+    first = folds[0]
+    for f in folds[1:]:
+        if (f["dataset"], f["split"]) != (first["dataset"], first["split"]):
+            raise ValueError(f"fold {f['fold']} is of {f['split']} on {f['dataset']}, fold {first['fold']} of "
+                             f"{first['split']} on {first['dataset']}; pool folds of one split of one dataset")
+    numbers = [f["fold"] for f in folds]
+    if len(set(numbers)) != len(numbers):
+        raise ValueError(f"a fold is given twice ({numbers}); give each fold's evaluation once")
+
+
+def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """The executed grasps of several folds (each a run of ``evgrasp.detect.execute``'s JSON, with its per-object
+    outcomes) pooled: per scorer and for the labelled good grasps, (rate, lower, upper) over every pooled grasp with
+    the objects resampled; the ratio detector / labelled the same way (both counted on the same resampled objects)."""
+    for r in runs:
+        if "by_object" not in r["labelled_good"]:
+            raise ValueError(f"the execution of {r['checkpoint']} has no per-object outcomes; run "
+                             "evgrasp.detect.execute again")
+    folds = [{"dataset": r.get("dataset") or r.get("baselines_trained_on"), "split": r["split"], "fold": r["fold"]}
+             for r in runs]
+    _check_folds(folds)
+    scorers = [k for k in runs[0]["executed"] if all(k in r["executed"] for r in runs)]
+    objects = [(i, o) for i, r in enumerate(runs) for o in sorted(r["executed"]["detector"]["by_object"])]
+    if len({o for _, o in objects}) != len(objects):
+        raise ValueError("an object is a test object of two folds; the folds of a split hold out disjoint objects")
+
+    def counts(key, sub=None):  # (objects, 2): successes and grasps of each pooled object
+        out = []
+        for i, o in objects:
+            d = runs[i][key] if sub is None else runs[i][key][sub]
+            c = d["by_object"].get(o, {"success": 0, "n": 0})
+            out.append((c["success"], c["n"]))
+        return np.array(out, float)
+
+    table_ = {k: counts("executed", k) for k in scorers}
+    table_["labelled_good"] = counts("labelled_good")
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(objects), (n_boot, len(objects)))
+    lo_q, hi_q = 2.5, 97.5
+
+    def rate_interval(c):
+        tot = c.sum(0)
+        boot = c[draws].sum(1)  # (n_boot, 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = boot[:, 0] / boot[:, 1]
+        return float(tot[0] / tot[1]), float(np.nanpercentile(r, lo_q)), float(np.nanpercentile(r, hi_q)), boot
+
+    out = {"split": folds[0]["split"], "folds": [f["fold"] for f in folds], "n_objects": len(objects), "scorers": {}}
+    boots = {}
+    for k, c in table_.items():
+        m, lo, hi, boots[k] = rate_interval(c)
+        out["scorers"][k] = {"rate": [m, lo, hi], "n": int(c[:, 1].sum()), "success": int(c[:, 0].sum()),
+                             "folds": [float(r["executed"][k]["rate"] if k != "labelled_good"
+                                             else r["labelled_good"]["rate"]) for r in runs]}
+    det, lab = boots["detector"], boots["labelled_good"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = (det[:, 0] / det[:, 1]) / (lab[:, 0] / lab[:, 1])
+    m = out["scorers"]["detector"]["rate"][0] / out["scorers"]["labelled_good"]["rate"][0]
+    out["ratio"] = [float(m), float(np.nanpercentile(ratio, lo_q)), float(np.nanpercentile(ratio, hi_q))]
+    out["ratio_folds"] = [float(r["ratio_to_labelled"]) for r in runs]
+    return out
+
+
+def executed_table(p: dict) -> str:
+    """Markdown of :func:`pool_executed`: a row per scorer (% lifted, pooled [by object] and per fold), the ratio."""
+    folds = p["folds"]
+    rows = [f"{p['split']} folds {', '.join(map(str, folds))} pooled: {p['n_objects']} test objects, grasps executed "
+            "in the twin, % lifted [object-bootstrap 95 %]", "",
+            "| scorer | grasps | pooled | " + " | ".join(f"fold {f}" for f in folds) + " |",
+            "|---|---|---|" + "---|" * len(folds)]
+    rows += [f"| {k} | {v['n']} | {pct_mean_interval(v['rate'])} | " + " | ".join(f"{100 * x:.1f}" for x in v["folds"])
+             + " |" for k, v in p["scorers"].items()]
+    r = p["ratio"]
+    rows += ["", f"Ratio of the detector's top-1 to the labelled good grasps: {r[0]:.3f} [{r[1]:.3f}, {r[2]:.3f}] "
+                 "(per fold " + ", ".join(f"{x:.2f}" for x in p["ratio_folds"]) + ")"]
+    return "\n".join(rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("results", nargs="+", help="each fold's results.json of evaluate (one run each)")
+    ap.add_argument("results", nargs="+", help="each fold's results.json of evaluate (one run each); with "
+                    "--executed, each fold's JSON of evgrasp.detect.execute")
+    ap.add_argument("--executed", action="store_true", help="pool executed grasps (detect.execute --json files)")
     ap.add_argument("--source", default="gt", help="annotation source scored against (gt or tracked)")
     ap.add_argument("--all-labels", action="store_true", help="the scores against every labelled grasp")
     ap.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="also write the pooled scores here")
     a = ap.parse_args(argv)
+    if a.executed:
+        runs = []
+        for path in a.results:
+            d = json.loads(Path(path).read_text())
+            if len(d.get("runs", [])) != 1:
+                raise ValueError(f"{path}: pass executions of one run each (detect.execute RUN/last.pt ...)")
+            runs.append(d["runs"][0])
+        p = pool_executed(runs, a.boot, a.seed)
+        print(executed_table(p))
+        if a.json:
+            write_json_atomic(a.json, p)
+        return 0
     folds = []
     for path in a.results:
         try:
