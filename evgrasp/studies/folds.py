@@ -120,39 +120,26 @@ def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     if len({o for _, o in objects}) != len(objects):
         raise ValueError("an object is a test object of two folds; the folds of a split hold out disjoint objects")
 
-    def counts(key, sub=None):  # (objects, 2): successes and grasps of each pooled object
-        out = []
-        for i, o in objects:
-            d = runs[i][key] if sub is None else runs[i][key][sub]
-            c = d["by_object"].get(o, {"success": 0, "n": 0})
-            out.append((c["success"], c["n"]))
-        return np.array(out, float)
+    def block(r, k):  # a scorer's outcomes in one run, or the labelled good grasps' ("labelled_good")
+        return r["labelled_good"] if k == "labelled_good" else r["executed"][k]
 
-    table_ = {k: counts("executed", k) for k in scorers}
-    table_["labelled_good"] = counts("labelled_good")
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, len(objects), (n_boot, len(objects)))
-    lo_q, hi_q = 2.5, 97.5
-
-    def rate_interval(c):
-        tot = c.sum(0)
-        boot = c[draws].sum(1)  # (n_boot, 2)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            r = boot[:, 0] / boot[:, 1]
-        return float(tot[0] / tot[1]), float(np.nanpercentile(r, lo_q)), float(np.nanpercentile(r, hi_q)), boot
-
+    q = [0.025, 0.975]
     out = {"split": folds[0]["split"], "folds": [f["fold"] for f in folds], "n_objects": len(objects), "scorers": {}}
-    boots = {}
-    for k, c in table_.items():
-        m, lo, hi, boots[k] = rate_interval(c)
-        out["scorers"][k] = {"rate": [m, lo, hi], "n": int(c[:, 1].sum()), "success": int(c[:, 0].sum()),
-                             "folds": [float(r["executed"][k]["rate"] if k != "labelled_good"
-                                             else r["labelled_good"]["rate"]) for r in runs]}
-    det, lab = boots["detector"], boots["labelled_good"]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = (det[:, 0] / det[:, 1]) / (lab[:, 0] / lab[:, 1])
-    m = out["scorers"]["detector"]["rate"][0] / out["scorers"]["labelled_good"]["rate"][0]
-    out["ratio"] = [float(m), float(np.nanpercentile(ratio, lo_q)), float(np.nanpercentile(ratio, hi_q))]
+    boot = {}
+    for k in scorers + ["labelled_good"]:
+        c = np.array([[block(runs[i], k)["by_object"].get(o, {"success": 0, "n": 0})[x] for x in ("success", "n")]
+                      for i, o in objects], float)  # (objects, 2): each object's successes and grasps
+        b = c[draws].sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            boot[k] = b[:, 0] / b[:, 1]
+        out["scorers"][k] = {"rate": [float(c[:, 0].sum() / c[:, 1].sum()), *np.nanquantile(boot[k], q).tolist()],
+                             "n": int(c[:, 1].sum()), "success": int(c[:, 0].sum()),
+                             "folds": [float(block(r, k)["rate"]) for r in runs]}
+    ratio = boot["detector"] / boot["labelled_good"]  # the same draws on both sides
+    point = out["scorers"]["detector"]["rate"][0] / out["scorers"]["labelled_good"]["rate"][0]
+    out["ratio"] = [float(point), *np.nanquantile(ratio, q).tolist()]
     out["ratio_folds"] = [float(r["ratio_to_labelled"]) for r in runs]
     return out
 
