@@ -92,6 +92,7 @@ def test_pooled_executions_against_hand_counts_and_the_object_bootstrap():
     ratios = [(ds[k].sum() / dn[k].sum()) / (ls[k].sum() / ln[k].sum()) for k in pick]
     assert p["ratio"][1:] == pytest.approx(list(np.quantile(ratios, [0.025, 0.975])))
     assert "Ratio of the detector's top-1 to the labelled good grasps: 1.000" in executed_table(p)
+    assert p["per_object"]["b"] == {"fold": 0, "frames": 2, "executed": 0.5, "rectangle": None, "labelled_good": 0.5}
     with pytest.raises(ValueError, match="disjoint objects"):
         pool_executed([runs[0], _execution(1, ["a"], [(1, 1)], [(1, 1)])])
     with pytest.raises(ValueError, match="one split of one dataset"):
@@ -100,3 +101,21 @@ def test_pooled_executions_against_hand_counts_and_the_object_bootstrap():
     del old["labelled_good"]["by_object"]
     with pytest.raises(ValueError, match="run evgrasp.detect.execute again"):
         pool_executed([runs[0], old])
+
+
+def test_pooled_executions_cli_and_figure(tmp_path, capsys):
+    runs = [_execution(0, ["a", "b"], [(3, 4), (1, 2)], [(2, 2), (1, 2)]), _execution(1, ["c"], [(2, 2)], [(3, 4)])]
+    for r, rect in zip(runs, ({"a": 0.5, "b": 1.0}, {"c": 0.0})):
+        r["rectangle"] = {"by_object": {o: {"rate": v} for o, v in rect.items()}}
+    paths = []
+    for k, r in enumerate(runs):
+        paths.append(tmp_path / f"e{k}.json")
+        paths[-1].write_text(json.dumps({"runs": [r]}))
+    out = tmp_path / "pooled.json"
+    assert main(["--executed", *map(str, paths), "--json", str(out), "--figure", str(tmp_path / "f.png")]) == 0
+    assert "| detector | 8 | 75.0 [" in capsys.readouterr().out
+    assert json.loads(out.read_text())["per_object"]["c"]["rectangle"] == 0.0
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    paths[1].write_text(json.dumps({"runs": [runs[1], runs[1]]}))
+    with pytest.raises(ValueError, match="executions of one run each"):
+        main(["--executed", *map(str, paths)])

@@ -8,7 +8,7 @@ best pooled baseline, paired by object. Each fold's own score is printed beside 
 a few kinds, and which kinds decides much of its score; the pool over folds is what "unseen kinds" means.
 
     python -m evgrasp.studies.folds F0/results.json F1/results.json [...] [--all-labels] [--source gt] [--json F]
-    python -m evgrasp.studies.folds --executed E0.json E1.json [...] [--json F]
+    python -m evgrasp.studies.folds --executed E0.json E1.json [...] [--json F] [--figure F.png]
 
 ``--executed`` pools the folds' executed grasps instead (``evgrasp.detect.execute --json``, one run each): every
 scorer's top-1 lifted over all the pooled frames, the labelled good grasps' rate, and the ratio of the two (the
@@ -26,7 +26,7 @@ from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import object_bootstrap, pct_mean_interval
 
-__all__ = ["fold_scores", "pool", "table", "pool_executed", "executed_table", "main"]
+__all__ = ["fold_scores", "pool", "table", "pool_executed", "executed_table", "executed_figure", "main"]
 
 
 def fold_scores(results: dict, source: str = "gt", all_labels: bool = False) -> dict:
@@ -141,6 +141,12 @@ def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     point = out["scorers"]["detector"]["rate"][0] / out["scorers"]["labelled_good"]["rate"][0]
     out["ratio"] = [float(point), *np.nanquantile(ratio, q).tolist()]
     out["ratio_folds"] = [float(r["ratio_to_labelled"]) for r in runs]
+    # each object's detector top-1: lifted, and accepted by the rectangle metric (25 %, 30 deg), on the same frames
+    out["per_object"] = {o: {"fold": folds[i]["fold"], "frames": runs[i]["executed"]["detector"]["by_object"][o]["n"],
+                             "executed": runs[i]["executed"]["detector"]["by_object"][o]["rate"],
+                             "rectangle": runs[i].get("rectangle", {}).get("by_object", {}).get(o, {}).get("rate"),
+                             "labelled_good": runs[i]["labelled_good"]["by_object"].get(o, {}).get("rate")}
+                         for i, o in objects}
     return out
 
 
@@ -159,6 +165,37 @@ def executed_table(p: dict) -> str:
     return "\n".join(rows)
 
 
+def executed_figure(p: dict, path, n_names: int = 6) -> None:
+    """PNG: each pooled object's detector top-1, lifted (y) against accepted by the rectangle metric (x), one
+    colour per fold; the ``n_names`` objects lifted least often are named."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    per = {o: v for o, v in p["per_object"].items() if v["rectangle"] is not None}
+    if not per:
+        raise ValueError("the executions hold no per-object rectangle scores; run evgrasp.detect.execute again")
+    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    for f in p["folds"]:
+        pts = np.array([(100 * v["rectangle"], 100 * v["executed"]) for v in per.values() if v["fold"] == f])
+        if len(pts):
+            ax.scatter(pts[:, 0], pts[:, 1], s=18, alpha=0.75, label=f"fold {f}")
+    ax.plot([0, 100], [0, 100], color="0.6", lw=0.8, zorder=0)
+    for o, v in sorted(per.items(), key=lambda kv: (kv[1]["executed"], kv[0]))[:n_names]:
+        ax.annotate(o, (100 * v["rectangle"], 100 * v["executed"]), fontsize=7, xytext=(3, -8),
+                    textcoords="offset points")
+    ax.set_xlabel("top-1 accepted by the rectangle metric (25 %, 30°), % of frames")
+    ax.set_ylabel("top-1 lifted in the twin, % of frames")
+    ax.set_xlim(-3, 103)
+    ax.set_ylim(-3, 103)
+    ax.set_title(f"{p['split']}: {p['n_objects']} test objects, ratio to the labels {p['ratio'][0]:.2f}", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    tmp = Path(str(path) + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("results", nargs="+", help="each fold's results.json of evaluate (one run each); with "
@@ -169,6 +206,7 @@ def main(argv=None) -> int:
     ap.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="also write the pooled scores here")
+    ap.add_argument("--figure", help="--executed: write each object's lifted against rectangle-metric rate here (PNG)")
     a = ap.parse_args(argv)
     if a.executed:
         runs = []
@@ -179,6 +217,8 @@ def main(argv=None) -> int:
             runs.append(d["runs"][0])
         p = pool_executed(runs, a.boot, a.seed)
         print(executed_table(p))
+        if a.figure:
+            executed_figure(p, a.figure)
         if a.json:
             write_json_atomic(a.json, p)
         return 0
