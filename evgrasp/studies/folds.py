@@ -167,28 +167,32 @@ def executed_table(p: dict) -> str:
 
 def executed_figure(p: dict, path, n_names: int = 6) -> None:
     """PNG: each pooled object's detector top-1, lifted (y) against accepted by the rectangle metric (x), one
-    colour per fold; the ``n_names`` objects lifted least often are named."""
+    colour per fold; the ``n_names`` objects lifted least often are numbered and named beside the plot."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     per = {o: v for o, v in p["per_object"].items() if v["rectangle"] is not None}
     if not per:
         raise ValueError("the executions hold no per-object rectangle scores; run evgrasp.detect.execute again")
-    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    fig, ax = plt.subplots(figsize=(6.6, 4.6))
     for f in p["folds"]:
         pts = np.array([(100 * v["rectangle"], 100 * v["executed"]) for v in per.values() if v["fold"] == f])
         if len(pts):
             ax.scatter(pts[:, 0], pts[:, 1], s=18, alpha=0.75, label=f"fold {f}")
     ax.plot([0, 100], [0, 100], color="0.6", lw=0.8, zorder=0)
-    for o, v in sorted(per.items(), key=lambda kv: (kv[1]["executed"], kv[0]))[:n_names]:
-        ax.annotate(o, (100 * v["rectangle"], 100 * v["executed"]), fontsize=7, xytext=(3, -8),
+    names = []
+    for k, (o, v) in enumerate(sorted(per.items(), key=lambda kv: (kv[1]["executed"], kv[0]))[:n_names], 1):
+        ax.annotate(str(k), (100 * v["rectangle"], 100 * v["executed"]), fontsize=7, xytext=(4, -3),
                     textcoords="offset points")
-    ax.set_xlabel("top-1 accepted by the rectangle metric (25 %, 30°), % of frames")
-    ax.set_ylabel("top-1 lifted in the twin, % of frames")
+        names.append(f"{k} {o} (fold {v['fold']})")
+    if names:
+        ax.text(1.03, 0.02, "lifted least:\n" + "\n".join(names), transform=ax.transAxes, fontsize=7, va="bottom")
+    ax.set_xlabel("top-1 accepted by the rectangle metric (every label), %")
+    ax.set_ylabel("top-1 lifted in the twin, %")
     ax.set_xlim(-3, 103)
     ax.set_ylim(-3, 103)
     ax.set_title(f"{p['split']}: {p['n_objects']} test objects, ratio to the labels {p['ratio'][0]:.2f}", fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     tmp = Path(str(path) + ".tmp.png")
     fig.savefig(tmp, dpi=110)
