@@ -47,16 +47,9 @@ def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     """The folds' per-object scores (:func:`fold_scores`) pooled: per scorer the interval over all objects and each
     fold's mean; the detector's margin over the best pooled baseline.  The folds must be distinct folds of one split
     of one dataset, with disjoint test objects."""
-    _check_folds(folds)
+    _check_folds(folds, [f["per_object"] for f in folds])
     first = folds[0]
     numbers = [f["fold"] for f in folds]
-    seen: dict = {}
-    for f in folds:
-        for o in f["per_object"]:
-            if o in seen:
-                raise ValueError(f"{o} is a test object of folds {seen[o]} and {f['fold']}; the folds of a split "
-                                 "hold out disjoint objects")
-            seen[o] = f["fold"]
     have = [set(s) for f in folds for s in f["per_object"].values()]
     scorers = [k for k in next(iter(first["per_object"].values())) if k != "frames" and all(k in h for h in have)]
     objs = [(f, o) for f in folds for o in sorted(f["per_object"])]
@@ -90,8 +83,9 @@ def table(p: dict) -> str:
     return "\n".join(rows)
 
 
-def _check_folds(folds: list) -> None:
-    """Distinct folds of one split of one dataset (dicts with "dataset", "split", "fold")."""
+def _check_folds(folds: list, objects: list) -> None:
+    """Distinct folds of one split of one dataset (dicts with "dataset", "split", "fold") whose test objects
+    (``objects``: one collection of names per fold) are disjoint."""
     if len(folds) < 2:
         raise ValueError("pool needs the evaluations of at least two folds")
     first = folds[0]
@@ -102,6 +96,13 @@ def _check_folds(folds: list) -> None:
     numbers = [f["fold"] for f in folds]
     if len(set(numbers)) != len(numbers):
         raise ValueError(f"a fold is given twice ({numbers}); give each fold's evaluation once")
+    seen: dict = {}
+    for f, names in zip(folds, objects):
+        for o in names:
+            if o in seen:
+                raise ValueError(f"{o} is a test object of folds {seen[o]} and {f['fold']}; the folds of a split "
+                                 "hold out disjoint objects")
+            seen[o] = f["fold"]
 
 
 def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
@@ -114,11 +115,9 @@ def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
                              "evgrasp.detect.execute again")
     folds = [{"dataset": r.get("dataset") or r.get("baselines_trained_on"), "split": r["split"], "fold": r["fold"]}
              for r in runs]
-    _check_folds(folds)
+    _check_folds(folds, [r["executed"]["detector"]["by_object"] for r in runs])
     scorers = [k for k in runs[0]["executed"] if all(k in r["executed"] for r in runs)]
     objects = [(i, o) for i, r in enumerate(runs) for o in sorted(r["executed"]["detector"]["by_object"])]
-    if len({o for _, o in objects}) != len(objects):
-        raise ValueError("an object is a test object of two folds; the folds of a split hold out disjoint objects")
 
     def block(r, k):  # a scorer's outcomes in one run, or the labelled good grasps' ("labelled_good")
         return r["labelled_good"] if k == "labelled_good" else r["executed"][k]
@@ -142,10 +141,10 @@ def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     out["ratio"] = [float(point), *np.nanquantile(ratio, q).tolist()]
     out["ratio_folds"] = [float(r["ratio_to_labelled"]) for r in runs]
     # each object's detector top-1: lifted, and accepted by the rectangle metric (25 %, 30 deg), on the same frames
-    out["per_object"] = {o: {"fold": folds[i]["fold"], "frames": runs[i]["executed"]["detector"]["by_object"][o]["n"],
-                             "executed": runs[i]["executed"]["detector"]["by_object"][o]["rate"],
+    out["per_object"] = {o: {"fold": folds[i]["fold"], "frames": block(runs[i], "detector")["by_object"][o]["n"],
+                             "executed": block(runs[i], "detector")["by_object"][o]["rate"],
                              "rectangle": runs[i].get("rectangle", {}).get("by_object", {}).get(o, {}).get("rate"),
-                             "labelled_good": runs[i]["labelled_good"]["by_object"].get(o, {}).get("rate")}
+                             "labelled_good": block(runs[i], "labelled_good")["by_object"].get(o, {}).get("rate")}
                          for i, o in objects}
     return out
 
