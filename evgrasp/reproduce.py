@@ -3,7 +3,7 @@
 Chain: generation -> frequency study -> LED tracking with both filters -> annotation and
 encodings (the assembled dataset) -> detector training (image-wise, image-wise blocked, object-wise,
 family-wise) ->
-evaluation -> the report.  Every stage is resumable: a stage whose outputs exist is skipped
+evaluation -> executed grasps -> the report.  Every stage is resumable: a stage whose outputs exist is skipped
 unless ``--redo STAGE``.
 
     python generate.py reproduce --quick            # a small subset, ~15 min here (what CI's paper target runs)
@@ -28,7 +28,7 @@ from evgrasp.distributed import die_with_parent
 from evgrasp.io import write_bytes_atomic, write_text_atomic
 
 ROOT = Path(__file__).resolve().parent.parent
-STAGES = ("generate", "frequency", "tracking", "dataset", "train", "evaluate", "report")
+STAGES = ("generate", "frequency", "tracking", "dataset", "train", "evaluate", "execute")  # the report is always rewritten
 
 
 class StageFailed(RuntimeError):

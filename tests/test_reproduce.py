@@ -43,8 +43,8 @@ def test_stages_end_when_the_pipeline_is_killed(tmp_path):
     assert not kill_and_list_survivors(proc, tmp_path, 2), "stages outlived their pipeline"
 
 
-def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
-    """With every stage done, reproduce only writes the report: into OUT, never into the repository's docs/."""
+def _all_done(tmp_path):
+    """The outputs of every stage in tmp_path, as a finished run leaves them (hand-made, small)."""
     for done in ("data/README.md", "tracking/results.json", "dataset/splits.json", "detect/image_wise/finished.json",
                  "detect/image_wise_blocked/finished.json", "detect/object_wise/finished.json",
                  "detect/family_wise/finished.json", "detect_eval/results.json", "detect_execute.json"):
@@ -58,10 +58,15 @@ def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
         {"split_name": "object-wise", "checkpoint": "detect/object_wise/last.pt", "n_frames": 10,
          "executed": {"detector": ok, "mean_centre": rate([{"success": False}] * 10)}, "rectangle": ok,
          "antipodal": ok, "labelled_good": rate([{"success": True}] * 10), "ratio_to_labelled": 0.9}]}))
-    docs = ROOT / "docs" / "validation.md"
-    before = docs.stat().st_mtime_ns if docs.exists() else None
     (tmp_path / "data" / "manifest.json").write_text(json.dumps({"episodes": {"a-00": {"evgrasp_version": "0.3.0"},
                                                                          "b-00": {"evgrasp_version": "0.4.0"}}}))
+
+
+def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
+    """With every stage done, reproduce only writes the report: into OUT, never into the repository's docs/."""
+    _all_done(tmp_path)
+    docs = ROOT / "docs" / "validation.md"
+    before = docs.stat().st_mtime_ns if docs.exists() else None
     assert main(["--out", str(tmp_path)]) == 0
     text = (tmp_path / "validation.md").read_text()
     assert "# Validation" in text and f"Code: evgrasp {evgrasp.__version__}" in text
@@ -70,6 +75,26 @@ def test_report_goes_into_the_work_folder_unless_asked(tmp_path):
     assert (docs.stat().st_mtime_ns if docs.exists() else None) == before
     custom = tmp_path / "elsewhere" / "report.md"
     assert main(["--out", str(tmp_path), "--report", str(custom)]) == 0 and custom.exists()
+
+
+def test_redo_reruns_exactly_the_named_stage(tmp_path, monkeypatch):
+    """With every stage done, ``--redo S`` runs the commands of stage S and no other, for every choice of
+    --redo (the modules each stage runs, written out by hand); the report is rewritten either way."""
+    import evgrasp.reproduce as rp
+    _all_done(tmp_path)
+    expected = {"generate": ["generate.py"], "frequency": ["evgrasp.studies.frequency"],
+                "tracking": ["evgrasp.tracking.evaluate"], "dataset": ["evgrasp.dataset"] * 3,
+                "train": ["evgrasp.detect.train"] * 4, "evaluate": ["evgrasp.detect.evaluate"] * 2,
+                "execute": ["evgrasp.detect.execute"]}
+    assert set(rp.STAGES) == set(expected)
+    for name, mods in expected.items():
+        calls = []
+        monkeypatch.setattr(rp, "_run_parallel", lambda cmds, logs: calls.extend([str(x) for x in c] for c in cmds))
+        monkeypatch.setattr(rp, "_run", lambda cmd, log: calls.append([str(x) for x in cmd]))
+        (tmp_path / "validation.md").unlink(missing_ok=True)
+        assert main(["--out", str(tmp_path), "--redo", name]) == 0, name
+        assert [c[2] if c[1] == "-m" else c[1] for c in calls] == mods, name
+        assert (tmp_path / "validation.md").exists()
 
 
 def test_independent_stages_run_side_by_side_and_the_build_uses_the_workers(tmp_path, monkeypatch):
