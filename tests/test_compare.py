@@ -121,3 +121,38 @@ def test_only_the_scorers_every_run_has_are_compared():
     older = {o: {"frames": 100, "detector": v["detector"]} for o, v in a.items()}  # an evaluation without the NN
     c = compare(a, [a, older], n_boot=200)
     assert "detector" in c and "nearest_neighbour" not in c and "margin_a" not in c
+
+
+def _folds_results(tmp_path, name, split, folds):
+    """results.json files of hand-made fold evaluations: folds = {fold: {object: detector score}}, 100 frames each."""
+    paths = []
+    for fold, scores in folds.items():
+        per = {o: {"frames": 100, "detector": d, "train_mean": 0.5} for o, d in scores.items()}
+        p = tmp_path / f"{name}{fold}.json"
+        p.write_text(json.dumps({"runs": [{"dataset": "/d", "split": split, "fold": fold,
+                                            "by_source": {"gt": {"per_object": per}}}]}))
+        paths.append(str(p))
+    return "+".join(paths)
+
+
+def test_folds_joined_by_plus_are_one_run_and_common_keeps_the_shared_objects(tmp_path, capsys):
+    """Object-wise folds {x, y} and {z} against family-wise folds {x, w} and {y, z}: with --common the
+    comparison is over x, y, z (w left out), the same as compare() of the dicts cut by hand."""
+    ow = _folds_results(tmp_path, "ow", "object_wise", {0: {"x": 0.9, "y": 0.6}, 1: {"z": 0.8}})
+    fw = _folds_results(tmp_path, "fw", "family_wise", {0: {"x": 0.7, "w": 0.1}, 1: {"y": 0.6, "z": 0.5}})
+    with pytest.raises(ValueError, match="different objects.*--common"):
+        main([ow, fw])
+    assert main([ow, fw, "--common", "--names", "object-wise,family-wise", "--json", str(tmp_path / "c.json")]) == 0
+    out = capsys.readouterr().out
+    assert "3 test objects (the 3 both test; 0 of A's and 1 of B's left out)" in out
+    c = json.loads((tmp_path / "c.json").read_text())
+    cut = lambda d: {o: {"frames": 100, "detector": v, "train_mean": 0.5} for o, v in d.items()}  # noqa: E731
+    ref = compare(cut({"x": 0.9, "y": 0.6, "z": 0.8}), cut({"x": 0.7, "y": 0.6, "z": 0.5}))
+    assert c["detector"]["b_minus_a"] == pytest.approx(ref["detector"]["b_minus_a"])
+    assert c["detector"]["b_minus_a"][0] == pytest.approx(-(0.2 + 0.0 + 0.3) / 3)
+    overlapping = _folds_results(tmp_path, "bad", "object_wise", {0: {"x": 0.9}, 1: {"x": 0.8}})
+    with pytest.raises(ValueError, match="x is a test object of folds 0 and 1"):
+        main([overlapping, fw, "--common"])
+    disjoint = _folds_results(tmp_path, "far", "object_wise", {0: {"v": 0.9}, 1: {"u": 0.8}})
+    with pytest.raises(ValueError, match="no object in common"):
+        main([disjoint, fw, "--common"])

@@ -11,10 +11,17 @@ objects (docs/validation_detection.md).  Give a side several runs (comma-separat
 that side's runs with replacement (a two-level bootstrap: objects shared by every run, runs within their side), so
 the interval holds the spread between seeds as well.  With few runs it is approximate (the draw of m runs gives the
 seeds' effect (m − 1) / m of its variance, and the object-by-run noise is counted in both draws), so the runs' own
-scores are printed beside it.  Paths may not contain commas.
+scores are printed beside it.
+
+A run may also be the folds of one split joined by '+' (``F0/results.json+F1/results.json``): their test objects
+are disjoint (checked as ``studies.folds`` does), so together they are one evaluation of all their objects.  With
+``--common`` the comparison keeps the objects both sides test and drops the rest (say, object-wise folds 0–2
+against all five family-wise folds: the same objects held out alone and with their kind).  Paths may not contain
+commas or '+'.
 
     python -m evgrasp.studies.compare A/results.json B/results.json [--names clean,real] [--source gt] [--json F]
     python -m evgrasp.studies.compare A1/results.json,A2/results.json B1/results.json,B2/results.json
+    python -m evgrasp.studies.compare OW0/results.json+OW1/results.json FW0/results.json+...+FW4/results.json --common
 """
 from __future__ import annotations
 
@@ -27,6 +34,7 @@ import numpy as np
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import pct_mean_interval, two_level_bootstrap
+from evgrasp.studies.folds import check_folds, fold_scores
 
 
 def per_object(results: dict, source: str) -> dict:
@@ -60,16 +68,27 @@ def _runs(side, name: str) -> list:
     return side
 
 
+def common_objects(a, b) -> tuple:
+    """Both sides (:func:`compare`'s ``a`` and ``b``) cut to the objects every run of both tests."""
+    a, b = ([x] if isinstance(x, dict) else list(x) for x in (a, b))
+    keep = set.intersection(*(set(r) for r in a + b))
+    if not keep:
+        raise ValueError("the two sides test no object in common; --common needs evaluations that share objects")
+    return tuple([{o: r[o] for o in sorted(keep)} for r in side] for side in (a, b))
+
+
 def compare(a, b, n_boot: int = 10_000, seed: int = 0) -> dict:
     """Per scorer (the detector and each baseline): A's and B's intervals and the paired B − A.  ``a`` and ``b``:
     one evaluation's per-object scores (:func:`per_object`) or a list of them (runs of one setting from different
     training seeds), resampled as :func:`two_level_bootstrap` does; objects B better / A better compare the
-    per-object means over each side's runs."""
+    per-object means over each side's runs.  Both must test the same objects (:func:`common_objects` cuts them to
+    those they share)."""
     a, b = _runs(a, "A"), _runs(b, "B")
     differs = _differs(b[0], a[0])
     if differs == "objects":
         raise ValueError(f"the two evaluations test different objects ({len(set(a[0]) ^ set(b[0]))} not in both); "
-                         "compare runs of the same split and fold on datasets of the same objects")
+                         "compare runs of the same split and fold on datasets of the same objects, or pass "
+                         "--common to compare the objects both test")
     if differs == "frames":
         raise ValueError("the two evaluations test different frames of the same objects; build both datasets with "
                          "the same protocol")
@@ -116,30 +135,49 @@ def table(c: dict, names: tuple[str, str]) -> str:
 
 
 def _read(path: str, source: str) -> dict:
-    try:
-        return per_object(json.loads(Path(path).read_text()), source)
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+    """One run's per-object scores: an evaluation, or folds of one split joined by '+' (their objects together)."""
+    parts = path.split("+")
+    if len(parts) == 1:
+        try:
+            return per_object(json.loads(Path(path).read_text()), source)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+    folds = []
+    for p in parts:
+        try:
+            folds.append(fold_scores(json.loads(Path(p).read_text()), source))
+        except ValueError as e:
+            raise ValueError(f"{p}: {e}") from None
+    check_folds(folds, [f["per_object"] for f in folds])
+    return {o: v for f in folds for o, v in f["per_object"].items()}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("a", help="results.json of evaluate (one run), or several runs of one setting, comma-separated")
+    ap.add_argument("a", help="results.json of evaluate (one run), or several runs of one setting, comma-separated; "
+                              "a run may be the folds of one split joined by '+'")
     ap.add_argument("b", help="the same for B (the same test objects)")
     ap.add_argument("--names", default="A,B", help="two names for the table, comma-separated")
     ap.add_argument("--source", default="gt", help="annotation source scored against (gt or tracked)")
     ap.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="also write the comparison here")
+    ap.add_argument("--common", action="store_true", help="compare only the objects both sides test")
     a = ap.parse_args(argv)
     names = tuple(a.names.split(","))
     if len(names) != 2:
         raise ValueError(f"--names takes two names separated by a comma, got {a.names!r}")
     sides = [[_read(p, a.source) for p in s.split(",") if p] for s in (a.a, a.b)]
+    dropped = ""
+    if a.common:
+        n = [len(set().union(*map(set, side))) for side in sides]
+        sides = common_objects(*sides)
+        k = len(sides[0][0])
+        dropped = f" (the {k} both test; {n[0] - k} of A's and {n[1] - k} of B's left out)"
     c = compare(*sides, n_boot=a.boot, seed=a.seed)
     runs = "" if max(c["runs"].values()) == 1 else f", runs resampled within each side ({c['runs']['a']} / " \
                                                     f"{c['runs']['b']})"
-    print(f"{c['n_objects']} test objects, {c['n_frames']} frames; top-1 at (25%, 30°) against '{a.source}', "
+    print(f"{c['n_objects']} test objects{dropped}, {c['n_frames']} frames; top-1 at (25%, 30°) against '{a.source}', "
           f"object-bootstrap 95 % intervals ({a.boot} resamples{runs})")
     print(table(c, names))
     if a.json:

@@ -26,7 +26,7 @@ from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import object_bootstrap, pct_mean_interval
 
-__all__ = ["fold_scores", "pool", "table", "pool_executed", "executed_table", "executed_figure", "main"]
+__all__ = ["fold_scores", "check_folds", "pool", "table", "pool_executed", "executed_table", "executed_figure", "main"]
 
 
 def fold_scores(results: dict, source: str = "gt", all_labels: bool = False) -> dict:
@@ -47,7 +47,7 @@ def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     """The folds' per-object scores (:func:`fold_scores`) pooled: per scorer the interval over all objects and each
     fold's mean; the detector's margin over the best pooled baseline.  The folds must be distinct folds of one split
     of one dataset, with disjoint test objects."""
-    _check_folds(folds, [f["per_object"] for f in folds])
+    check_folds(folds, [f["per_object"] for f in folds])
     first = folds[0]
     numbers = [f["fold"] for f in folds]
     have = [set(s) for f in folds for s in f["per_object"].values()]
@@ -83,7 +83,7 @@ def table(p: dict) -> str:
     return "\n".join(rows)
 
 
-def _check_folds(folds: list, objects: list) -> None:
+def check_folds(folds: list, objects: list) -> None:
     """Distinct folds of one split of one dataset (dicts with "dataset", "split", "fold") whose test objects
     (``objects``: one collection of names per fold) are disjoint."""
     if len(folds) < 2:
@@ -115,7 +115,7 @@ def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
                              "evgrasp.detect.execute again")
     folds = [{"dataset": r.get("dataset") or r.get("baselines_trained_on"), "split": r["split"], "fold": r["fold"]}
              for r in runs]
-    _check_folds(folds, [r["executed"]["detector"]["by_object"] for r in runs])
+    check_folds(folds, [r["executed"]["detector"]["by_object"] for r in runs])
     scorers = [k for k in runs[0]["executed"] if all(k in r["executed"] for r in runs)]
     objects = [(i, o) for i, r in enumerate(runs) for o in sorted(r["executed"]["detector"]["by_object"])]
 
