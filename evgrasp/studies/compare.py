@@ -136,18 +136,16 @@ def table(c: dict, names: tuple[str, str]) -> str:
 
 def _read(path: str, source: str) -> dict:
     """One run's per-object scores: an evaluation, or folds of one split joined by '+' (their objects together)."""
-    parts = path.split("+")
-    if len(parts) == 1:
+    def load(p, read):
         try:
-            return per_object(json.loads(Path(path).read_text()), source)
-        except ValueError as e:
-            raise ValueError(f"{path}: {e}") from None
-    folds = []
-    for p in parts:
-        try:
-            folds.append(fold_scores(json.loads(Path(p).read_text()), source))
+            return read(json.loads(Path(p).read_text()), source)
         except ValueError as e:
             raise ValueError(f"{p}: {e}") from None
+
+    parts = path.split("+")
+    if len(parts) == 1:
+        return load(path, per_object)
+    folds = [load(p, fold_scores) for p in parts]
     check_folds(folds, [f["per_object"] for f in folds])
     return {o: v for f in folds for o, v in f["per_object"].items()}
 
