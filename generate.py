@@ -73,9 +73,10 @@ def main(argv=None) -> int:
     if argv and argv[0] == "verify":
         return _verify(argv[1:])
     if argv and argv[0] == "reproduce":
+        from evgrasp.cli import run_cli
         from evgrasp.reproduce import main as reproduce_main
 
-        return reproduce_main(argv[1:])
+        return run_cli(reproduce_main, argv[1:])
     args = generation_parser().parse_args(argv)
     # Imported after parsing (measured: evgrasp.generation pulls in sim.envs, ~1.1 s): --help and usage errors
     # answer at once.

@@ -24,7 +24,7 @@ from tqdm import tqdm
 import evgrasp
 from evgrasp.card import write_card
 from evgrasp.distributed import check_reachable, run_tasks
-from evgrasp.io import (EpisodeFile, episode_path, episode_summary, file_sha256, is_complete,
+from evgrasp.io import (EpisodeFile, episode_path, episode_summary, file_sha256, is_complete, write_bytes_atomic,
                         write_json_atomic)
 from evgrasp.preview import write_previews
 from evgrasp.record import episode_seed, record_episode
@@ -453,7 +453,9 @@ def rebuild_manifest(out_dir) -> int:
     """Rebuild a damaged ``DIR/manifest.json`` from the complete episode files it lists; returns their count.
 
     The episode entries come from the files (identity, checksums, statistics); the run's configuration is
-    lost with the damaged file, so ``run`` is left out and missing episodes cannot be named.
+    lost with the damaged file, so ``run`` is left out and missing episodes cannot be named.  The damaged file is
+    kept as ``manifest.json.damaged``; with no complete episode there is nothing to rebuild from, and it is left
+    as it is (GenerationError).
     """
     out = Path(out_dir)
     episodes = {}
@@ -469,5 +471,11 @@ def rebuild_manifest(out_dir) -> int:
                          "evgrasp_version": str(a["evgrasp_version"]), "file": os.path.relpath(p, out),
                          "bytes": os.path.getsize(p), "events": s["events"], "duration_us": s["duration_us"],
                          "steps": s["steps"], "sha256": file_sha256(p)}
+    if not episodes:
+        raise GenerationError(f"{out / 'episodes'} holds no complete episode to rebuild manifest.json from; the damaged "
+                              "manifest is left as it is: rerun the generating command with --overwrite")
+    damaged = out / "manifest.json"
+    if damaged.exists():  # a copy: manifest.json itself is replaced atomically, never missing
+        write_bytes_atomic(out / "manifest.json.damaged", damaged.read_bytes())
     _write_manifest(out, {"episodes": episodes, "evgrasp_version": evgrasp.__version__, "rebuilt_from_files": True})
     return len(episodes)

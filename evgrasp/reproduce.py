@@ -87,10 +87,16 @@ def main(argv=None) -> int:
 
 def _reproduce(a, argv) -> int:
     q = a.quick
+    if (a.objects is not None and a.objects < 1) or a.workers < 1:
+        raise ValueError(f"--objects and --workers must be at least 1, got {a.objects}, {a.workers}")
+    if a.train_minutes is not None and not 0 < a.train_minutes < float("inf"):
+        raise ValueError(f"--train-minutes must be a positive number of minutes, got {a.train_minutes}")
     out = Path(a.out or ("runs/paper-quick" if q else "runs/paper")).resolve()
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out {out} is a file; give a folder for the run")
     out.mkdir(parents=True, exist_ok=True)
     log = out / "reproduce.log"
-    n_obj = a.objects or (4 if q else 91)
+    n_obj = a.objects if a.objects is not None else (4 if q else 91)
     minutes = a.train_minutes if a.train_minutes is not None else (2.0 if q else 60.0)
     report = Path(a.report) if a.report else out / "validation.md"
     py = sys.executable
@@ -148,7 +154,7 @@ def _reproduce(a, argv) -> int:
     splits = ("image_wise", "image_wise_blocked", "object_wise", "family_wise")
     train = [[py, "-m", "evgrasp.detect.train", ds, "--out", runs / sp, "--split", sp, "--max-minutes",
               str(minutes), "--seed", str(a.seed), "--no-progress"] + (["--threads", "1"] if side else [])
-             + ([] if "train" in a.redo else ["--resume"]) for sp in splits]
+             + (["--overwrite"] if "train" in a.redo else ["--resume"]) for sp in splits]
     for i in range(0, len(splits), 2 if side else 1):
         group = splits[i:i + 2] if side else splits[i:i + 1]
         stage("train", [runs / sp / "finished.json" for sp in group], train[i:i + len(group)], parallel=side)
@@ -329,4 +335,6 @@ def write_report(out: Path, report: Path, quick: bool, command: str) -> None:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from evgrasp.cli import run_cli
+
+    raise SystemExit(run_cli(main))

@@ -332,6 +332,31 @@ def test_resume_of_a_spent_time_budget_trains_no_more(tiny_dataset, tmp_path):
     assert (tmp_path / "r" / "last.pt").read_bytes() == before and (tmp_path / "r" / "finished.json").exists()
 
 
+def test_a_run_folder_is_never_replaced_unasked(tiny_dataset, tmp_path):
+    """A folder holding a run is refused without --resume (its files untouched), started afresh with overwrite
+    (the stale finished.json gone until the new run ends); bad arguments create no folder."""
+    torch.set_num_threads(1)
+    tc = TrainConfig(epochs=1, batch_size=2, lr=0.01, max_minutes=1e-6)
+    kw = dict(split="image_wise", fold=0, seed=3, progress=False, log=lambda s: None, plot_every=10**9)
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "last.pt").write_bytes(b"hours of training")
+    (run / "finished.json").write_text("{}")
+    with pytest.raises(FileExistsError, match="holds a run already .last.pt, finished.json.; pass --resume"):
+        train(tiny_dataset, run, TINY, tc, **kw)
+    assert (run / "last.pt").read_bytes() == b"hours of training" and sorted(p.name for p in run.iterdir()) == [
+        "finished.json", "last.pt"]
+    train(tiny_dataset, run, TINY, tc, overwrite=True, **kw)
+    assert torch.load(run / "last.pt", weights_only=False)["epoch"] == 1
+    assert json.loads((run / "finished.json").read_text())["epochs_done"] == 1
+    for bad in (dict(fold=99), dict(max_train_frames=-5), dict(vgg_weights=tmp_path / "none.pth")):
+        with pytest.raises((ValueError, FileNotFoundError)):
+            train(tiny_dataset, tmp_path / "new", TINY, tc, **{**kw, **bad})
+        assert not (tmp_path / "new").exists(), bad
+    with pytest.raises(ValueError, match="TrainConfig.lr must be a finite number"):
+        TrainConfig(lr=float("nan"))
+
+
 def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
     torch.set_num_threads(1)
     run, _ = overfit_run

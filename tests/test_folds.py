@@ -119,3 +119,41 @@ def test_pooled_executions_cli_and_figure(tmp_path, capsys):
     paths[1].write_text(json.dumps({"runs": [runs[1], runs[1]]}))
     with pytest.raises(ValueError, match="executions of one run each"):
         main(["--executed", *map(str, paths)])
+
+
+@pytest.mark.parametrize("content, says", [
+    ("{", "is not JSON"),
+    ("[]", "no list of runs"),
+    ('{"runs": null}', "no list of runs"),
+    ('{"runs": [{}]}', "its run has no .*by_source"),
+    (json.dumps(_results(0, {"a": {"detector": 0.5}})), "the scores of object 'a' are not"),
+    (json.dumps(_results(0, {"a": {"frames": 10, "detector": "x"}})), "the scores of object 'a' are not"),
+    (json.dumps(_results(0, {})), "empty"),
+])
+def test_malformed_results_are_one_line_errors(tmp_path, content, says):
+    """A file that is not an evaluation's results.json, for folds and compare alike: a ValueError naming the file
+    and what is wrong (no KeyError or TypeError)."""
+    from evgrasp.studies.compare import main as compare_main
+    bad, good = tmp_path / "bad.json", tmp_path / "good.json"
+    bad.write_text(content)
+    good.write_text(json.dumps(_results(1, F1)))
+    for run in (lambda: main([str(bad), str(good)]), lambda: compare_main([str(bad), str(good)]),
+                lambda: compare_main([f"{good}+{bad}", str(good), "--common"])):
+        with pytest.raises(ValueError, match=says) as e:
+            run()
+        assert str(bad) in str(e.value)
+
+
+def test_bootstrap_count_and_executions_are_checked(tmp_path):
+    from evgrasp.studies.compare import main as compare_main
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(_results(0, F0)))
+    b.write_text(json.dumps(_results(1, F1)))
+    with pytest.raises(ValueError, match="--boot must be at least 100"):
+        main([str(a), str(b), "--boot", "0"])
+    with pytest.raises(ValueError, match="--boot must be at least 100"):
+        compare_main([str(a), str(a), "--boot", "-5"])
+    with pytest.raises(ValueError, match="its run has no executed, labelled_good"):
+        main(["--executed", str(a), str(b)])  # evaluations where executions are expected
+    with pytest.raises(ValueError, match="has an empty part"):
+        compare_main([f"{a}+", str(a)])

@@ -405,6 +405,13 @@ def test_damaged_manifest_is_named_and_repair_rebuilds_it(reference, tmp_path, c
     assert {e: {k: v[k] for k in keys} for e, v in rebuilt.items()} == \
         {e: {k: v[k] for k in keys} for e, v in good["episodes"].items()}
     assert generate(tiny(), out)["skipped"] == 2  # the rebuilt manifest serves the next run
+    assert (out / "manifest.json.damaged").read_text() == '{"episodes": {"box_00-00": {"file": '
+    empty = tmp_path / "empty"  # a damaged manifest beside no episode: nothing to rebuild from, nothing replaced
+    empty.mkdir()
+    (empty / "manifest.json").write_text("{")
+    code, _, err = _main(["verify", empty, "--repair"], capsys)
+    assert code == 1 and "holds no complete episode to rebuild manifest.json from" in _error_line(err)
+    assert (empty / "manifest.json").read_text() == "{" and not (empty / "manifest.json.damaged").exists()
 
 
 def test_verify_reports_unplanned_and_stray_files_and_repair_finishes(reference, tmp_path, capsys):

@@ -15,7 +15,7 @@ from evgrasp.markers import grasp_to_corners
 
 from .box_utils import decode, label_to_angle, nms, point_form
 from .data import frame_to_tensor
-from .model import DetectorConfig, GraspSSD, build_detector
+from .model import DetectorConfig, GraspSSD, build_detector, load_torch_file
 
 __all__ = ["SCORES", "Detections", "GraspDetector", "load_checkpoint", "trained_bf16", "postprocess",
            "fuse_batchnorm"]
@@ -106,8 +106,9 @@ def load_checkpoint(path, map_location="cpu"):
                 break
         else:
             raise ValueError(f"no last.pt in {path}; pass a run folder written by evgrasp.detect.train")
-    ckpt = torch.load(p, map_location=map_location, weights_only=False)
-    if "model" not in ckpt or "config" not in ckpt:
+    ckpt = load_torch_file(p, "a detector checkpoint written by evgrasp.detect.train", weights_only=False,
+                           map_location=map_location)
+    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
         raise ValueError(f"{p} is not a detector checkpoint (needs 'model' and 'config')")
     net = build_detector(DetectorConfig.from_dict(ckpt["config"]))
     net.load_state_dict(ckpt["model"])
@@ -190,6 +191,10 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("-n", type=int, default=200)
     a = ap.parse_args(argv)
+    if a.threads < 1 or a.n < 1:
+        raise ValueError(f"--threads and -n must be at least 1, got {a.threads}, {a.n}")
+    if not Path(a.checkpoint).exists():
+        raise FileNotFoundError(f"no checkpoint or run folder at {a.checkpoint}")
     torch.set_num_threads(a.threads)
     det = GraspDetector.from_checkpoint(a.checkpoint)
     if a.dataset:
@@ -217,4 +222,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    from evgrasp.cli import run_cli
+
+    raise SystemExit(run_cli(main))

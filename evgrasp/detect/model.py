@@ -9,6 +9,7 @@ default boxes, come from a forward pass of the built network.
 from __future__ import annotations
 
 import dataclasses
+import pickle
 from dataclasses import dataclass
 from typing import Callable
 
@@ -322,12 +323,22 @@ def _vgg_source_tensors(state: dict) -> list:
     return [(state[f"{i}.weight"], state[f"{i}.bias"]) for i in idx]
 
 
+def load_torch_file(path, what: str, weights_only: bool = True, map_location="cpu"):
+    """``torch.load(path)``; a file that is not one torch wrote is a ValueError naming ``what`` was
+    expected (a checkpoint, a state dict), not an unpickling traceback."""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=weights_only)
+    except (pickle.UnpicklingError, EOFError, KeyError, RuntimeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is not {what} ({type(e).__name__}: {str(e).splitlines()[0][:80] if str(e) else ''})"
+                         ) from None
+
+
 def load_vgg16_weights(net: GraspSSD, path_or_state) -> int:
     """Copy ImageNet VGG16 weights into the backbone; returns the number of layers loaded.
 
     Only for ``width_mult == 1`` and 3 input channels (the shapes must match); raises ValueError otherwise.
     """
-    state = torch.load(path_or_state, map_location="cpu", weights_only=True) \
+    state = load_torch_file(path_or_state, "a VGG16 state dict (torchvision or ssd.pytorch layout)") \
         if not isinstance(path_or_state, dict) else path_or_state
     pairs = _vgg_source_tensors(state)
     if net.config.backbone != "vgg16":

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -65,6 +66,10 @@ class TrainConfig:
     bf16: bool = False  # bfloat16 autocast of the network (fp32 weights and loss): ~2x faster on AMX/AVX512-BF16 CPUs
 
     def __post_init__(self):
+        for f in ("lr", "momentum", "weight_decay", "max_rot_deg", "max_scale", "neg_pos_ratio", "alpha",
+                  "clip_grad_norm", "max_minutes", "warmup_budget_fraction"):
+            if not math.isfinite(getattr(self, f)):
+                raise ValueError(f"TrainConfig.{f} must be a finite number, got {getattr(self, f)}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}")
         if self.lr <= 0 or self.weight_decay < 0 or not 0 <= self.momentum < 1:
@@ -160,14 +165,24 @@ def _eval_loss(net, loader, criterion, tc, priors, device) -> float:
 def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split: str = "image_wise",
           fold: int = 0, seed: int = 0, resume: bool = False, vgg_weights=None, max_train_frames: int = 0,
           progress: bool = True, log=print, plot_every: int = 1, device: str = "cpu", max_train_objects: int = 0,
-          frames: str = "auto") -> list:
+          frames: str = "auto", overwrite: bool = False) -> list:
     """Train and return the history (list of per-epoch dicts).  See the module docstring.  split "all": learn from
     every frame (no test fold); max_train_objects: only from the dataset's first that many objects (0: all);
-    frames: where the training frames are kept (``GraspFrames``; the weights are the same either way)."""
+    frames: where the training frames are kept (``GraspFrames``; the weights are the same either way).
+    A run folder that holds a run already (last.pt or finished.json) is continued with ``resume``, started afresh
+    with ``overwrite``, and otherwise refused: a training's checkpoint is never replaced unasked."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if max_train_frames < 0 or max_train_objects < 0:
+        raise ValueError(f"max_train_frames and max_train_objects must be >= 0 (0: all), got {max_train_frames}, "
+                         f"{max_train_objects}")
+    if vgg_weights is not None and not Path(vgg_weights).is_file():
+        raise FileNotFoundError(f"no VGG16 weights file at {vgg_weights}; pass a torchvision or ssd.pytorch state dict")
+    held = [n for n in ("last.pt", "finished.json") if (run_dir / n).exists()]
+    if held and not (resume or overwrite):
+        raise FileExistsError(f"{run_dir} holds a run already ({', '.join(held)}); pass --resume to continue it, "
+                              "--overwrite to start it afresh, or choose another --out")
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_idx = training_frames(dataset_dir, split, fold, max_train_objects)
@@ -182,6 +197,10 @@ def train(dataset_dir, run_dir, detector: DetectorConfig, tc: TrainConfig, split
                              "drop --complete-only")
     if max_train_frames:
         train_idx = np.sort(rng.choice(train_idx, min(max_train_frames, len(train_idx)), replace=False))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if overwrite and not resume:
+        for n in held:  # a stale finished.json would mark the new run done before it is
+            (run_dir / n).unlink()
     # channels_last: about 20 % faster convolutions on the CPU (oneDNN), same numbers.
     net = build_detector(detector, vgg_weights=vgg_weights).to(device, memory_format=torch.channels_last)
     priors = net.priors.cpu()
@@ -321,12 +340,23 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
     ap.add_argument("--device", default="cpu", help="torch device, e.g. cuda for the paper config")
-    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    ap.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds a run")
     ap.add_argument("--frames", default="auto", choices=FRAMES,
                     help="keep the training frames in memory, or read each from the file when needed (a training "
                          "set larger than memory); auto: in memory when they take at most half the available memory")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
+    if a.threads < 0:
+        raise ValueError(f"--threads must be >= 0 (0: torch's default), got {a.threads}")
+    if a.resume and a.overwrite:
+        raise ValueError("--resume continues a run and --overwrite starts it afresh; pass one of them")
+    try:
+        dev = torch.device(a.device)
+    except RuntimeError:
+        raise ValueError(f"--device {a.device!r} is not a torch device; use cpu, or cuda where there is one") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {a.device}: this machine has no CUDA device; use --device cpu")
     if a.threads:
         torch.set_num_threads(a.threads)
     tc = TRAIN_PRESETS[a.config]
@@ -347,7 +377,7 @@ def main(argv=None):
     det = dataclasses.replace(PRESETS[a.config], **det_over)
     train(a.dataset, a.out, det, tc, a.split, a.fold, a.seed, a.resume, a.vgg_weights,
           a.max_train_frames, progress=not a.no_progress, log=_log, device=a.device,
-          max_train_objects=a.max_train_objects, frames=a.frames)
+          max_train_objects=a.max_train_objects, frames=a.frames, overwrite=a.overwrite)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ commas or '+'.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -34,19 +33,16 @@ import numpy as np
 from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import pct_mean_interval, two_level_bootstrap
-from evgrasp.studies.folds import check_folds, fold_scores
+from evgrasp.studies.folds import check_folds, check_per_object, fold_scores, read_json, single_run
 
 
 def per_object(results: dict, source: str) -> dict:
     """{object: {"frames": n, scorer: top-1 at (25 %, 30°)}} of an evaluation's single run (evaluate's results.json)."""
-    runs = results["runs"]
-    if len(runs) != 1:
-        raise ValueError(f"the results hold {len(runs)} runs; compare one run's evaluation (evaluate RUN/last.pt)")
-    try:
-        return runs[0]["by_source"][source]["per_object"]
-    except KeyError:
+    r = single_run(results)
+    if source not in r["by_source"]:
         raise ValueError(f"the results have no per-object scores against '{source}'; choose --source from "
-                         f"{sorted(runs[0]['by_source'])}") from None
+                         f"{sorted(r['by_source'])}")
+    return check_per_object(r["by_source"][source].get("per_object"))
 
 
 def _differs(r: dict, ref: dict) -> str | None:
@@ -137,8 +133,10 @@ def table(c: dict, names: tuple[str, str]) -> str:
 def _read(path: str, source: str) -> dict:
     """One run's per-object scores: an evaluation, or folds of one split joined by '+' (their objects together)."""
     def load(p, read):
+        if not p:
+            raise ValueError(f"{path!r} has an empty part; join results.json files with '+', e.g. F0.json+F1.json")
         try:
-            return read(json.loads(Path(p).read_text()), source)
+            return read(read_json(p), source)
         except ValueError as e:
             raise ValueError(f"{p}: {e}") from None
 
@@ -162,6 +160,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write the comparison here")
     ap.add_argument("--common", action="store_true", help="compare only the objects both sides test")
     a = ap.parse_args(argv)
+    if a.boot < 100:
+        raise ValueError(f"--boot must be at least 100 resamples, got {a.boot}")
     names = tuple(a.names.split(","))
     if len(names) != 2:
         raise ValueError(f"--names takes two names separated by a comma, got {a.names!r}")

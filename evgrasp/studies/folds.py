@@ -26,21 +26,55 @@ from evgrasp.cli import run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import object_bootstrap, pct_mean_interval
 
-__all__ = ["fold_scores", "check_folds", "pool", "table", "pool_executed", "executed_table", "executed_figure", "main"]
+__all__ = ["single_run", "check_per_object", "read_json", "fold_scores", "check_folds", "pool", "table", "pool_executed",
+           "executed_table", "executed_figure", "main"]
+
+
+def single_run(results, what: str = "evaluation", needs=("by_source",)) -> dict:
+    """The one run of an evaluation's results.json (``what``: "execution" for detect.execute's JSON), checked to
+    hold the keys ``needs``; ValueError saying what is wrong otherwise."""
+    runs = results.get("runs") if isinstance(results, dict) else None
+    if not isinstance(runs, list) or not all(isinstance(r, dict) for r in runs):
+        writer = "evgrasp.detect.execute --json" if what == "execution" else "evgrasp.detect.evaluate"
+        raise ValueError(f"not an {what}'s JSON (no list of runs); pass the file {writer} writes")
+    if len(runs) != 1:
+        raise ValueError(f"the file holds {len(runs)} runs; pass {what}s of one run each (RUN/last.pt)")
+    missing = [k for k in needs if k not in runs[0]]
+    if missing:
+        raise ValueError(f"its run has no {', '.join(missing)}: not an {what} of this version; make it again")
+    return runs[0]
+
+
+def check_per_object(per) -> dict:
+    """Per-object scores {object: {"frames": n >= 1, scorer: number}} as evaluate writes them, or ValueError."""
+    if not isinstance(per, dict) or not per:
+        raise ValueError("the per-object scores are empty or not a mapping of objects")
+    for o, v in per.items():
+        ok = isinstance(v, dict) and isinstance(v.get("frames"), int) and v["frames"] >= 1 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for k, x in v.items() if k != "frames")
+        if not ok:
+            raise ValueError(f"the scores of object {o!r} are not {{'frames': n >= 1, scorer: number, ...}}: {v!r}")
+    return per
 
 
 def fold_scores(results: dict, source: str = "gt", all_labels: bool = False) -> dict:
     """{"dataset", "split", "fold", "per_object": {object: {"frames": n, scorer: top-1 at (25 %, 30°)}}} of one
     evaluation (evaluate's results.json, one run); ``all_labels``: the scores against every labelled grasp."""
-    runs = results["runs"]
-    if len(runs) != 1:
-        raise ValueError(f"the results hold {len(runs)} runs; pool evaluations of one run each (evaluate RUN/last.pt)")
-    r = runs[0]
     key = "by_source_all_labels" if all_labels else "by_source"
+    r = single_run(results, needs=("dataset", "split", "fold", "by_source"))
     if source not in r.get(key, {}):
         raise ValueError(f"the results have no per-object scores against '{source}'"
                          f"{' (all labels)' if all_labels else ''}; choose --source from {sorted(r['by_source'])}")
-    return {"dataset": r["dataset"], "split": r["split"], "fold": r["fold"], "per_object": r[key][source]["per_object"]}
+    return {"dataset": r["dataset"], "split": r["split"], "fold": r["fold"],
+            "per_object": check_per_object(r[key][source].get("per_object"))}
+
+
+def read_json(path) -> object:
+    """A JSON file; one that is not JSON is a ValueError naming it."""
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not JSON ({e}); pass the file evgrasp.detect.evaluate or execute wrote") from None
 
 
 def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
@@ -110,6 +144,10 @@ def pool_executed(runs: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     outcomes) pooled: per scorer and for the labelled good grasps, (rate, lower, upper) over every pooled grasp with
     the objects resampled; the ratio detector / labelled the same way (both counted on the same resampled objects)."""
     for r in runs:
+        if not all(isinstance(r.get(k), dict) for k in ("executed", "labelled_good")) \
+                or "detector" not in r["executed"]:
+            raise ValueError(f"the execution of {r.get('checkpoint')} has no executed grasps of the detector or no "
+                             "labelled good grasps; pass detect.execute RUN DATASET EPISODES --json files")
         if "by_object" not in r["labelled_good"]:
             raise ValueError(f"the execution of {r['checkpoint']} has no per-object outcomes; run "
                              "evgrasp.detect.execute again")
@@ -211,13 +249,16 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write the pooled scores here")
     ap.add_argument("--figure", help="--executed: write each object's lifted against rectangle-metric rate here (PNG)")
     a = ap.parse_args(argv)
+    if a.boot < 100:
+        raise ValueError(f"--boot must be at least 100 resamples, got {a.boot}")
     if a.executed:
         runs = []
         for path in a.results:
-            d = json.loads(Path(path).read_text())
-            if len(d.get("runs", [])) != 1:
-                raise ValueError(f"{path}: pass executions of one run each (detect.execute RUN/last.pt ...)")
-            runs.append(d["runs"][0])
+            try:
+                runs.append(single_run(read_json(path), "execution", needs=("executed", "labelled_good", "split",
+                                                                              "fold")))
+            except ValueError as e:
+                raise ValueError(f"{path}: {e}") from None
         p = pool_executed(runs, a.boot, a.seed)
         print(executed_table(p))
         if a.figure:
@@ -228,7 +269,7 @@ def main(argv=None) -> int:
     folds = []
     for path in a.results:
         try:
-            folds.append(fold_scores(json.loads(Path(path).read_text()), a.source, a.all_labels))
+            folds.append(fold_scores(read_json(path), a.source, a.all_labels))
         except ValueError as e:
             raise ValueError(f"{path}: {e}") from None
     p = pool(folds, a.boot, a.seed)

@@ -569,4 +569,6 @@ def _main(argv=None):
 
 
 if __name__ == "__main__":
-    _main()
+    from evgrasp.cli import run_cli
+
+    raise SystemExit(run_cli(_main))
