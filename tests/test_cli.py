@@ -28,11 +28,33 @@ def _run(args):
     (["-m", "evgrasp.studies.folds", "{tmp}/f0.json", "{tmp}/f1.json"], "No such file or directory"),
     (["-m", "evgrasp.studies.antipodal", "{tmp}/no_runs", "{tmp}/no_dataset", "{tmp}/no_episodes"],
      "No such file or directory"),
+    (["-m", "evgrasp.studies.antipodal", "{tmp}/r", "{tmp}/d", "{tmp}/e", "--every", "0"], "every must be at least 1"),
+    (["-m", "evgrasp.detect.train", "{tmp}/no_dataset", "--out", "{tmp}/run", "--threads", "-1"],
+     "--threads must be >= 0"),
+    (["-m", "evgrasp.detect.train", "{tmp}/no_dataset", "--out", "{tmp}/run", "--device", "foo"],
+     "'foo' is not a torch device"),
+    (["-m", "evgrasp.detect.infer", "{tmp}/no_run"], "no checkpoint or run folder at"),
+    (["-m", "evgrasp.detect.infer", "{tmp}/no_run", "-n", "0"], "-n must be at least 1"),
+    (["-m", "evgrasp.detect.evaluate", "{tmp}/r", "{tmp}/d", "--split", "all", "--fold", "3"],
+     "--fold picks a test fold"),
+    (["-m", "evgrasp.detect.execute", "{tmp}/r", "{tmp}/d", "{tmp}/e", "--workers", "0"],
+     "--workers and --every must be at least 1"),
+    (["-m", "evgrasp.detect.execute", "{tmp}/r", "{tmp}/d", "{tmp}/e"], "no episode files (*.h5) in"),
+    (["-m", "evgrasp.dataset", "figures", "{tmp}", "--objects", "0"], "--objects must be at least 1"),
+    (["-m", "evgrasp.tracking.evaluate", "{tmp}", "--trials", "0"], "--trials must be at least 1"),
+    (["-m", "evgrasp.tracking.evaluate", "{tmp}", "--noise-hz", "abc"], "--noise-hz takes comma-separated rates"),
+    (["-m", "evgrasp.tracking.evaluate", "{tmp}"], "no *.h5 episode files under"),
+    (["-m", "evgrasp.bench.record", "--seconds", "-1"], "--seconds must be a positive number"),
+    (["-m", "evgrasp.bench.record", "--step", "no_such_step", "--seconds", "0.1"],
+     "--step 'no_such_step' is not a step of this rig"),
+    (["-m", "sim.envs.procedural", "list", "abc"], "bad generated-object range 'gen:abc'"),
+    (["generate.py", "reproduce", "--objects", "0", "--out", "{tmp}/paper"], "--objects and --workers must be at least 1"),
 ])
 def test_stage_commands_answer_user_errors_in_one_line(tmp_path, args, says):
     code, err = _run([a.format(tmp=tmp_path) for a in args])
     assert code == 2 and "Traceback" not in err, err
     assert says in err.strip().splitlines()[-1]
+    assert not (tmp_path / "run").exists() and not (tmp_path / "paper").exists()  # nothing made for a bad call
 
 
 def test_run_cli_maps_user_errors_and_keeps_bugs(capsys):

@@ -427,13 +427,19 @@ def test_format_version_mismatch_is_a_one_line_error(tmp_path):
                                          f"{ds.FORMAT_VERSION}.*--overwrite"):
         DatasetFile(tmp_path)
     r = _run_cli("figures", tmp_path, "--out", tmp_path / "fig")
-    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "format version" in r.stderr
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "format version" in r.stderr
     assert not (tmp_path / "fig").exists()
+
+
+def test_a_file_that_is_not_hdf5_is_a_one_line_error(tmp_path):
+    (tmp_path / "dataset.h5").write_text("not a dataset")
+    r = _run_cli("validate", tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "is not a readable HDF5 dataset" in r.stderr, r.stderr
 
 
 def test_validate_on_an_empty_folder_is_an_error(tmp_path):
     r = _run_cli("validate", tmp_path)
-    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "holds no dataset" in r.stderr and not r.stdout
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "holds no dataset" in r.stderr and not r.stdout
 
 
 def test_build_refuses_a_truncated_episode(built, tmp_path):
@@ -445,7 +451,7 @@ def test_build_refuses_a_truncated_episode(built, tmp_path):
     with open(bad, "r+b") as f:
         f.truncate(bad.stat().st_size * 2 // 3)
     r = _run_cli("build", eps2, tmp_path / "ds")
-    assert r.returncode == 1 and r.stderr.count("\n") == 1, r.stderr
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert str(bad) in r.stderr and "generate.py verify" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "ds").exists()  # nothing built, not even the caches of the good episodes
 
@@ -466,7 +472,7 @@ def test_build_checks_episodes_against_the_manifest(built, tmp_path):
         f.seek(-1, 1)
         f.write(bytes([b[0] ^ 0x10]))
     r = _run_cli("build", run, tmp_path / "ds")
-    assert r.returncode == 1 and r.stderr.count("\n") == 1, r.stderr
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert str(files[2]) in r.stderr and "SHA-256" in r.stderr and "generate.py verify" in r.stderr
     assert not (tmp_path / "ds").exists()
     assert ds.check_episodes(files[:2]) == {p: manifest["episodes"][p.stem]["sha256"] for p in files[:2]}

@@ -59,6 +59,14 @@ def measure(rig, t0: int, t1: int, dvs=None, sampling=None) -> dict:
     return {"wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0, "events": n, **stats}
 
 
+def step_named(rig, name: str):
+    """The rig's step called ``name`` (ValueError listing the steps when there is none)."""
+    for s in rig.steps:
+        if s.name == name:
+            return s
+    raise ValueError(f"--step {name!r} is not a step of this rig; choose from {', '.join(s.name for s in rig.steps)}")
+
+
 def main(argv=None) -> int:
     from sim.envs import GraspRig, RigConfig
 
@@ -72,14 +80,16 @@ def main(argv=None) -> int:
                     help=f"RigConfig.realism (default the rig's, {RigConfig.realism!r})")
     ap.add_argument("--phenomena", action="store_true", help="clean, real and real minus each phenomenon")
     a = ap.parse_args(argv)
+    if a.seconds is not None and not 0 < a.seconds < float("inf"):
+        raise ValueError(f"--seconds must be a positive number of simulated seconds, got {a.seconds}")
     if a.phenomena:
-        seconds = a.seconds or 2.0
+        seconds = a.seconds if a.seconds is not None else 2.0
         print(f"scene {a.object}, {a.step} + {seconds:.2f} sim s, CPU time of this process, one run")
         print(f"{'setting':52s} {'sim s/CPU s':>11s} {'vs clean':>8s} {'events/sim s':>12s} {'renders':>7s}")
         clean = None
         for label, over, dvs in phenomena():
             rig = GraspRig(RigConfig(**{"object_name": a.object, "realism": "real", **over}), seed=a.seed)
-            s = next(s for s in rig.steps if s.name == a.step)
+            s = step_named(rig, a.step)
             t1 = min(rig.duration_us, s.t_start_us + int(seconds * 1e6))
             r = measure(rig, s.t_start_us, t1, dvs)
             speed = (t1 - s.t_start_us) / 1e6 / r["cpu_s"]
@@ -89,11 +99,11 @@ def main(argv=None) -> int:
             rig.close()
         return 0
 
-    seconds = a.seconds or 4.0
+    seconds = a.seconds if a.seconds is not None else 4.0
     w0, c0 = time.perf_counter(), time.process_time()
     rig = GraspRig(RigConfig(object_name=a.object, realism=a.realism), seed=a.seed)
     build_wall, build_cpu = time.perf_counter() - w0, time.process_time() - c0
-    s = next(s for s in rig.steps if s.name == a.step)
+    s = step_named(rig, a.step)
     t0, t1 = s.t_start_us, min(rig.duration_us, s.t_start_us + int(seconds * 1e6))
     sim_s = (t1 - t0) / 1e6
     r = measure(rig, t0, t1, sampling=SamplingParams(sparse_leds=not a.dense_leds))

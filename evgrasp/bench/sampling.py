@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from evgrasp.bench.record import step_named
 from evgrasp.cli import run_cli
 from evgrasp.encode import EncodeParams, encode_range
 from evgrasp.events import concat_events
@@ -125,14 +126,11 @@ def main(argv=None) -> int:
                     "record every row with and without them (0: no multisampling anywhere)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
-    if a.seconds < 0.02 or a.reference_us < 1 or a.msaa < 0:
+    if not 0.02 <= a.seconds < float("inf") or a.reference_us < 1 or a.msaa < 0:
         raise ValueError("--seconds must be at least 0.02 (one 20 ms window), --reference-us at least 1 and --msaa "
                          "at least 0")
     rig = GraspRig(getattr(RigConfig, a.preset)(object_name=a.object, realism=a.realism), seed=a.seed)
-    steps = {s.name: s for s in rig.steps}
-    if a.step not in steps:
-        raise ValueError(f"--step {a.step!r} is not a step of this rig; choose from {', '.join(steps)}")
-    s = steps[a.step]
+    s = step_named(rig, a.step)
     t0 = s.t_start_us + 100_000
     t1 = min(s.t_end_us, t0 + int(a.seconds * 1e6))
     sim_s = (t1 - t0) / 1e6

@@ -63,6 +63,8 @@ def main(argv=None) -> int:
         elif a.cmd == "figures":
             from .figures import write_figures
 
+            if a.objects < 1:
+                raise ValueError(f"--objects must be at least 1, got {a.objects}")
             for p in write_figures(a.dataset_dir, a.out, a.objects):
                 print(p)
         elif a.cmd == "validate":
@@ -71,8 +73,11 @@ def main(argv=None) -> int:
             res = annotation_errors(a.dataset_dir)
             print(json.dumps(res, indent=1))
             if a.json:
-                Path(a.json).write_text(json.dumps(res, indent=1))
-    except (*USER_ERRORS, ClusterUnreachableError, WorkerDiedError) as e:
+                write_json_atomic(Path(a.json), res, indent=1)
+    except USER_ERRORS as e:  # a bad argument or input
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (ClusterUnreachableError, WorkerDiedError) as e:  # a run that cannot go on
         print(f"error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -217,7 +217,13 @@ class DatasetFile:
 
     def _file(self) -> h5py.File:
         if self._f is None:
-            self._f = h5py.File(self.path, "r")
+            try:
+                self._f = h5py.File(self.path, "r")
+            except OSError as e:  # h5py's "file signature not found" and the like: not an HDF5 file
+                if isinstance(e, (FileNotFoundError, PermissionError, IsADirectoryError)):
+                    raise
+                raise ValueError(f"{self.path} is not a readable HDF5 dataset ({e}); pass a dataset folder written "
+                                 "by `python -m evgrasp.dataset build`") from None
         return self._f
 
     @property

@@ -392,6 +392,10 @@ def main(argv=None):
                          f"and its marked grasp, and against every label beside it (default {HEADLINE_GOOD}; 0: "
                          "every label only)")
     a = ap.parse_args(argv)
+    if a.fold is not None and (a.all_frames or a.split == "all"):
+        raise ValueError("--fold picks a test fold, and --split all / --all-frames score every frame; drop one")
+    if a.all_frames and a.split not in (None, "all"):
+        raise ValueError(f"--all-frames scores every frame, --split {a.split} a test fold of it; drop one")
     if a.good_per_object < 0:
         raise ValueError(f"--good-per-object must be >= 0 (0: every label), got {a.good_per_object}")
     evaluate(a.run, a.dataset, a.out, a.split, a.fold, a.source, a.all_frames, timing=a.time, score=a.score,

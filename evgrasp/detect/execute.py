@@ -410,6 +410,10 @@ def main(argv=None):
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--figure", help="--labels: write the success rates as a PNG here")
     a = ap.parse_args(argv)
+    if a.workers < 1 or a.every < 1:
+        raise ValueError(f"--workers and --every must be at least 1, got {a.workers}, {a.every}")
+    if a.figure and not a.labels:
+        raise ValueError("--figure draws the calibration of --labels EPISODES_DIR; drop it or pass --labels")
     physics = _physics(a)
     if a.labels:
         if a.paths:
@@ -421,6 +425,7 @@ def main(argv=None):
     else:
         if len(a.paths) != 3:
             raise ValueError("pass RUN DATASET_DIR EPISODES_DIR (or --labels EPISODES_DIR to calibrate)")
+        _episode_files(a.paths[2])  # checked before the detector runs over the test frames
         res = execute_detections(*a.paths, split=a.split, fold=a.fold, every=a.every, physics=physics,
                                  workers=a.workers, seed=a.seed, mesh_dir=a.mesh_dir)
         print(detections_markdown(res))

@@ -23,7 +23,6 @@ from evgrasp.detect.data import read_frames, read_info, read_positives, split_in
 from evgrasp.detect.infer import GraspDetector, load_checkpoint, trained_bf16
 from evgrasp.io import EpisodeFile, write_json_atomic
 from sim.envs.grasps import is_antipodal
-from sim.envs.objects import get_object
 
 __all__ = ["table_homography", "pixels_to_object", "antipodal_accuracy"]
 
@@ -52,6 +51,11 @@ def pixels_to_object(corners_px, h_table_to_px, object_pose) -> np.ndarray:
 def antipodal_accuracy(run, dataset_dir, episodes_dir, split=None, fold=None, every: int = 20, log=print) -> dict:
     """Share of test-fold top-1s that are antipodal grasps, with the rectangle metric (gt, 25 %, 30 deg) on the
     same frames, per object; every ``every``-th test frame of each object."""
+    if every < 1:
+        raise ValueError(f"every must be at least 1 (every N-th test frame), got {every}")
+    episodes_dir = Path(episodes_dir)
+    if (episodes_dir / "episodes").is_dir():  # a generate.py output folder
+        episodes_dir = episodes_dir / "episodes"
     net, ck = load_checkpoint(run)
     split = split or ck.get("split", "image_wise")
     fold = ck.get("fold", 0) if fold is None else fold
@@ -65,10 +69,13 @@ def antipodal_accuracy(run, dataset_dir, episodes_dir, split=None, fold=None, ev
     def scene(episode):
         """(grasp corners (G, 4, 2) world xy, object pose at the start, ObjectSpec) of an episode."""
         if episode not in cache:
-            with EpisodeFile(Path(episodes_dir) / f"{episode}.h5") as f:
-                name = f.attrs["object"]
-                cache[episode] = (f.scene("grasps_world")[..., :2], f.gt("object_pose")[0],
-                                  get_object(name if isinstance(name, str) else name.decode()))
+            path = episodes_dir / f"{episode}.h5"
+            with EpisodeFile(path) as f:
+                world = f.scene("grasps_world")[..., :2]
+            from evgrasp.detect.execute import read_episode  # noqa: PLC0415 (execute imports this module)
+
+            e = read_episode(path)  # the episode's own object: its library seed, or the user mesh it was made from
+            cache[episode] = (world, e.pose, e.spec())
         return cache[episode]
 
     per_object = {}

@@ -474,6 +474,18 @@ def main(argv=None) -> int:
         tracker = TrackerParams(min_evidence_frac=args.min_evidence_frac, lost_cycles=args.lost_cycles)
     except ValueError as exc:
         ap.error(str(exc))
+    if args.trials < 1 or args.synthetic < 0 or args.plots < 0:
+        ap.error(f"--trials must be at least 1 and --synthetic, --plots at least 0; got {args.trials}, "
+                 f"{args.synthetic}, {args.plots}")
+    if not (np.isfinite(args.pick_sigma_ms) and args.pick_sigma_ms >= 0 and np.isfinite(args.period_error_us)):
+        ap.error(f"--pick-sigma-ms must be a finite number >= 0 and --period-error-us finite; got {args.pick_sigma_ms}, "
+                 f"{args.period_error_us}")
+    try:
+        noise_levels = [float(v) for v in args.noise_hz.split(",")]
+    except ValueError:
+        ap.error(f"--noise-hz takes comma-separated rates in Hz, e.g. 0,20,100; got {args.noise_hz!r}")
+    if not all(np.isfinite(v) and v >= 0 for v in noise_levels):
+        ap.error(f"--noise-hz rates must be finite and >= 0, got {args.noise_hz!r}")
     rng = np.random.default_rng(args.seed)
     if args.synthetic > 0:
         files, sources, what = [], _synthetic_trials(args.synthetic, args.seed), f"{args.synthetic} synthetic trials"
@@ -482,11 +494,9 @@ def main(argv=None) -> int:
             ap.error("give an EPISODES folder or --synthetic N")
         files = sorted(p for p in Path(args.episodes).rglob("*.h5"))
         if not files:
-            print(f"error: no *.h5 episode files under {args.episodes}")
-            return 2
+            ap.error(f"no *.h5 episode files under {args.episodes}; pass a folder written by generate.py")
         sources, what = _episode_trials(files, args.trials, args.pick_sigma_ms, rng, args.period_error_us), \
             f"{len(files)} episode files"
-    noise_levels = [float(v) for v in args.noise_hz.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     trials, plotted = [], 0

@@ -122,8 +122,8 @@ class TrackerParams:
             raise ValueError(f"alpha must be >= 0, got {self.alpha}")
         if not 0.0 <= self.th_eff <= 1.0:
             raise ValueError(f"th_eff must be in [0, 1], got {self.th_eff}")
-        if self.min_evidence_frac < 0:
-            raise ValueError(f"min_evidence_frac must be >= 0, got {self.min_evidence_frac}")
+        if not 0 <= self.min_evidence_frac < float("inf"):
+            raise ValueError(f"min_evidence_frac must be a finite number >= 0, got {self.min_evidence_frac}")
         if int(self.lost_cycles) < 0:
             raise ValueError(f"lost_cycles must be >= 0 (0 = off), got {self.lost_cycles}")
         if self.spatial_reg_px2 <= 0:

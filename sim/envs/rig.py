@@ -108,8 +108,8 @@ class RigConfig:
             raise ValueError(f"led_lighting must be 'bright' or 'dark', got {self.led_lighting!r}")
         for f in ("led_radius_m", "led_height_m", "led_on_intensity", "led_off_luminance", "bright_scale",
                   "dark_scale", "motion_period_s", "camera_height_m", "timestep_s"):
-            if not getattr(self, f) > 0:
-                raise ValueError(f"{f} must be positive, got {getattr(self, f)}")
+            if not 0 < getattr(self, f) < float("inf"):
+                raise ValueError(f"{f} must be a positive finite number, got {getattr(self, f)}")
         if not (0 <= self.tilt_deg < 45 and 0 <= self.yaw_deg < 90):
             raise ValueError(f"tilt_deg must be in [0, 45) and yaw_deg in [0, 90), got {self.tilt_deg}, {self.yaw_deg}")
         if self.led_clearance_m < 0:
