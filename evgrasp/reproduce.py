@@ -51,14 +51,17 @@ def _run_parallel(cmds: list, logs: list, extra_env: dict | None = None) -> None
         f = open(log, "a")
         f.write("$ " + " ".join(map(str, cmd)) + "\n")
         f.flush()
-        procs.append((cmd, log, f, subprocess.Popen([str(c) for c in cmd], cwd=ROOT, env=env, stdout=f,
-                                                    stderr=subprocess.STDOUT, preexec_fn=guard)))
+        start = f.tell()  # the log is appended to: its tail on failure is this command's output only
+        procs.append((cmd, log, start, f, subprocess.Popen([str(c) for c in cmd], cwd=ROOT, env=env, stdout=f,
+                                                           stderr=subprocess.STDOUT, preexec_fn=guard)))
     codes = [p.wait() for *_, p in procs]
-    for (_, _, f, _) in procs:
+    for (*_, f, _) in procs:
         f.close()
-    for (cmd, log, _, _), rc in zip(procs, codes):
+    for (cmd, log, start, _, _), rc in zip(procs, codes):
         if rc != 0:
-            tail = log.read_text().splitlines()[-15:]
+            with open(log, "rb") as f:
+                f.seek(start)
+                tail = f.read().decode(errors="replace").splitlines()[-15:]
             raise StageFailed(f"stage failed ({rc}): {' '.join(map(str, cmd))}\n" + "\n".join(tail))
 
 

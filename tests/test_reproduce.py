@@ -24,6 +24,10 @@ def test_run_parallel_failure_names_the_command(tmp_path):
     with pytest.raises(StageFailed, match="stage failed \\(3\\).*exit\\(3\\)"):
         _run_parallel([[sys.executable, "-c", "print('ok')"], [sys.executable, "-c", "import sys; sys.exit(3)"]],
                       [tmp_path / "a.log", tmp_path / "b.log"])
+    (tmp_path / "c.log").write_text("an earlier run's error\n")  # logs are appended to across runs
+    with pytest.raises(StageFailed) as e:
+        _run_parallel([[sys.executable, "-c", "import sys; print('this run'); sys.exit(4)"]], [tmp_path / "c.log"])
+    assert "this run" in str(e.value) and "earlier" not in str(e.value)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
