@@ -48,6 +48,8 @@ def _run(args):
     (["-m", "evgrasp.bench.record", "--step", "no_such_step", "--seconds", "0.1"],
      "--step 'no_such_step' is not a step of this rig"),
     (["-m", "sim.envs.procedural", "list", "abc"], "bad generated-object range 'gen:abc'"),
+    (["-m", "evgrasp.tracking.study", "--report", "{tmp}", "--out", "{tmp}/run"], "is a folder; name the markdown page"),
+    (["-m", "evgrasp.tracking.study", "--methods", "smp,smp", "--out", "{tmp}/run"], "names a method more than once"),
     (["generate.py", "reproduce", "--objects", "0", "--out", "{tmp}/paper"], "--objects and --workers must be at least 1"),
 ])
 def test_stage_commands_answer_user_errors_in_one_line(tmp_path, args, says):

@@ -559,6 +559,10 @@ def main(argv=None) -> int:
     names = [s.strip() for s in args.conditions.split(",") if s.strip()] if args.conditions else \
         (list(QUICK) if args.quick else None)
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    if len(set(methods)) != len(methods):
+        ap.error(f"--methods names a method more than once: {args.methods}")
+    if args.report and Path(args.report).is_dir():  # checked before the study, not after it
+        ap.error(f"--report {args.report} is a folder; name the markdown page, e.g. docs/validation_tracking.md")
     conds = conditions(names)
     summary = run_study(conds, n, methods, args.seed, args.out, args.workers, args.quick, args.overwrite)
     run = summary.pop("_run")
