@@ -49,6 +49,10 @@ def _run(args):
      "--step 'no_such_step' is not a step of this rig"),
     (["-m", "sim.envs.procedural", "list", "abc"], "bad generated-object range 'gen:abc'"),
     (["-m", "evgrasp.tracking.study", "--report", "{tmp}", "--out", "{tmp}/run"], "is a folder; name the markdown page"),
+    (["-m", "evgrasp.formats.chain", "{tmp}/rec.aedat4", "--steps", "{tmp}/s.json", "--out", "{tmp}/run", "--width",
+      "240"], "--width and --height go together"),
+    (["-m", "evgrasp.formats.chain", "{tmp}/rec.aedat4", "--steps", "{tmp}/s.json", "--out", "{tmp}/run", "--periods",
+      "abc"], "--periods takes comma-separated periods"),
     (["-m", "evgrasp.tracking.study", "--methods", "smp,smp", "--out", "{tmp}/run"], "names a method more than once"),
     (["generate.py", "reproduce", "--objects", "0", "--out", "{tmp}/paper"], "--objects and --workers must be at least 1"),
 ])

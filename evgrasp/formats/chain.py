@@ -98,12 +98,17 @@ def load_protocol(path, periods_us=None, motion_period_us=None) -> Protocol:
 
 def load_grasps(path) -> dict:
     """The manual annotation of one frame: {"t_us": int, "corners": (G, 4, 2), "good": (G,) bool}."""
-    doc = json.loads(Path(path).read_text())
-    corners = np.asarray(doc["corners"], np.float64).reshape(-1, 4, 2)
-    good = np.asarray(doc.get("good", [True] * len(corners)), bool)
+    try:
+        doc = json.loads(Path(path).read_text())
+        corners = np.asarray(doc["corners"], np.float64).reshape(-1, 4, 2)
+        good = np.asarray(doc.get("good", [True] * len(corners)), bool)
+        t_us = int(doc["t_us"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
+        raise ValueError(f"{path}: not a grasp annotation ({type(e).__name__}: {e}); it needs \"t_us\" and "
+                         "\"corners\" (G x 4 x 2 pixels), see docs/recordings.md") from None
     if good.shape != (len(corners),):
         raise ValueError(f"{path}: 'good' must have one flag per grasp ({len(corners)})")
-    return {"t_us": int(doc["t_us"]), "corners": corners, "good": good}
+    return {"t_us": t_us, "corners": corners, "good": good}
 
 
 def track_led_steps(reader, protocol: Protocol, params: DatasetParams, seed: int) -> dict:
@@ -310,7 +315,13 @@ def main(argv=None) -> int:
     ap.add_argument("--overwrite", action="store_true")
     a = ap.parse_args(argv)
     try:
-        periods = None if a.periods is None else [int(p) for p in a.periods.split(",")]
+        if (a.width is None) != (a.height is None):
+            raise ValueError("--width and --height go together: give both, or neither to take the recording's")
+        try:
+            periods = None if a.periods is None else [int(p) for p in a.periods.split(",")]
+        except ValueError:
+            raise ValueError(f"--periods takes comma-separated periods in µs, e.g. 3000,3800,4400,5000; got "
+                             f"{a.periods!r}") from None
         protocol = load_protocol(a.steps, periods, None if a.motion_period_ms is None else a.motion_period_ms * 1000)
         grasps = None if a.grasps is None else load_grasps(a.grasps)
         size = {} if a.width is None else {"width": a.width, "height": a.height}
