@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["USER_ERRORS", "run_cli"]
+__all__ = ["USER_ERRORS", "run_cli", "check_output_file"]
 
 # Library code raises these for bad input (a wrong value, a missing file or folder); anything else is a bug
 # and keeps its traceback.
@@ -25,3 +25,17 @@ def run_cli(main, argv=None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     return int(code or 0)
+
+
+def check_output_file(path, option: str) -> None:
+    """Before the work, not after it: ``path`` (given as ``option``) can be written as a file, i.e. it is not a
+    folder and its folder exists; a ValueError saying which otherwise.  None passes."""
+    if path is None:
+        return
+    from pathlib import Path  # noqa: PLC0415
+
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {p} is a folder; name a file")
+    if not p.parent.is_dir():
+        raise ValueError(f"{option} {p}: the folder {p.parent} does not exist; make it first or name another file")

@@ -157,3 +157,9 @@ def test_bootstrap_count_and_executions_are_checked(tmp_path):
         main(["--executed", str(a), str(b)])  # evaluations where executions are expected
     with pytest.raises(ValueError, match="has an empty part"):
         compare_main([f"{a}+", str(a)])
+    for run in (lambda out: main([str(a), str(b), "--json", out]),
+                lambda out: compare_main([str(a), str(a), "--json", out])):
+        with pytest.raises(ValueError, match="is a folder; name a file"):
+            run(str(tmp_path))
+        with pytest.raises(ValueError, match="does not exist"):
+            run(str(tmp_path / "no" / "c.json"))

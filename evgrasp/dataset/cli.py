@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from evgrasp.cli import USER_ERRORS
+from evgrasp.cli import USER_ERRORS, check_output_file
 from evgrasp.encode import MERGED
 from evgrasp.tracking.filters import METHODS
 
@@ -70,6 +70,7 @@ def main(argv=None) -> int:
         elif a.cmd == "validate":
             from .validate import annotation_errors
 
+            check_output_file(a.json, "--json")
             res = annotation_errors(a.dataset_dir)
             print(json.dumps(res, indent=1))
             if a.json:

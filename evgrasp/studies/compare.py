@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evgrasp.cli import run_cli
+from evgrasp.cli import check_output_file, run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import pct_mean_interval, two_level_bootstrap
 from evgrasp.studies.folds import check_folds, check_per_object, fold_scores, read_json, single_run
@@ -162,6 +162,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.boot < 100:
         raise ValueError(f"--boot must be at least 100 resamples, got {a.boot}")
+    check_output_file(a.json, "--json")
     names = tuple(a.names.split(","))
     if len(names) != 2:
         raise ValueError(f"--names takes two names separated by a comma, got {a.names!r}")

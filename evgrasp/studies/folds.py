@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evgrasp.cli import run_cli
+from evgrasp.cli import check_output_file, run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import object_bootstrap, pct_mean_interval
 
@@ -251,6 +251,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.boot < 100:
         raise ValueError(f"--boot must be at least 100 resamples, got {a.boot}")
+    check_output_file(a.json, "--json")
+    check_output_file(a.figure, "--figure")
     if a.executed:
         runs = []
         for path in a.results:

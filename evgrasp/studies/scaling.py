@@ -298,11 +298,12 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="overrides",
                     help="generate.py --set for the pool and the test sets, e.g. --set periods_per_step=1")
     a = ap.parse_args(argv)
-    sizes = sorted({int(s) for s in str(a.sizes).split(",") if s.strip()})
-    if not sizes or sizes[0] < 1:
+    parts = [s.strip() for s in str(a.sizes).split(",") if s.strip()]
+    if not parts or not all(s.isdigit() and int(s) >= 1 for s in parts):
         raise ValueError(f"--sizes must be positive object counts, e.g. 20,91,300, got {a.sizes!r}")
-    if a.test_generated < 1 or a.minutes <= 0 or a.workers < 1:
-        raise ValueError("--test-generated and --workers must be >= 1 and --minutes > 0")
+    sizes = sorted({int(s) for s in parts})
+    if a.test_generated < 1 or not 0 < a.minutes < float("inf") or a.workers < 1:
+        raise ValueError("--test-generated and --workers must be >= 1 and --minutes a positive number")
     replicates = parse_replicates(a.replicates, sizes)
     runs = [(n, k, run_name(n, k)) for n in sizes for k in range(replicates.get(n, 0) + 1)]
     out = Path(a.out).resolve()
