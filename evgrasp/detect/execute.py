@@ -29,7 +29,7 @@ from evgrasp.cli import run_cli
 from evgrasp.distributed import run_tasks
 from evgrasp.io import EpisodeFile, write_json_atomic
 from evgrasp.timebase import nearest_index
-from evgrasp.studies.antipodal import pixels_to_object
+from evgrasp.studies.antipodal import episode_object, pixels_to_object
 from sim.envs.grasps import BAD_REASONS, is_antipodal
 from sim.envs.gripper import GripperPhysics, GripperScene
 from sim.envs.objects import get_object
@@ -85,12 +85,10 @@ def read_episode(path) -> EpisodeGrasps:
                        t_us=f.gt("t_us"), cam_pose=f.gt("cam_pose"), K=f.K)
         except KeyError as e:
             raise ValueError(f"episode {path} has no ground truth ({e}); pass twin episodes from generate.py") from None
-        name = _text(f.attrs["object"])
-        rig = f.config.get("rig", {})
+        name, object_seed, mesh_dir = episode_object(f)
     # the rectangles are on the table plane: an identity homography takes them as table xy
     labels = pixels_to_object(world[..., :2], np.eye(3), pose)
-    return EpisodeGrasps(Path(path).stem, name, int(rig.get("object_seed", 0)), rig.get("mesh_dir"), pose, labels,
-                         **out)
+    return EpisodeGrasps(Path(path).stem, name, object_seed, mesh_dir, pose, labels, **out)
 
 
 

@@ -23,8 +23,9 @@ from evgrasp.detect.data import read_frames, read_info, read_positives, split_in
 from evgrasp.detect.infer import GraspDetector, load_checkpoint, trained_bf16
 from evgrasp.io import EpisodeFile, write_json_atomic
 from sim.envs.grasps import is_antipodal
+from sim.envs.objects import get_object
 
-__all__ = ["table_homography", "pixels_to_object", "antipodal_accuracy"]
+__all__ = ["table_homography", "pixels_to_object", "episode_object", "antipodal_accuracy"]
 
 
 def table_homography(px_corners, table_xy) -> np.ndarray:
@@ -48,6 +49,14 @@ def pixels_to_object(corners_px, h_table_to_px, object_pose) -> np.ndarray:
     return (xy - [x, y]) @ np.array([[c, -s], [s, c]])  # R(yaw)^T applied to row vectors
 
 
+def episode_object(f: EpisodeFile) -> tuple:
+    """(name, library seed, user-mesh folder) of an open episode file's object, what ``get_object`` takes: the
+    episode's own object, not the library's default-seed one."""
+    name = f.attrs["object"]
+    rig = f.config.get("rig", {})
+    return name.decode() if isinstance(name, bytes) else str(name), int(rig.get("object_seed", 0)), rig.get("mesh_dir")
+
+
 def antipodal_accuracy(run, dataset_dir, episodes_dir, split=None, fold=None, every: int = 20, log=print) -> dict:
     """Share of test-fold top-1s that are antipodal grasps, with the rectangle metric (gt, 25 %, 30 deg) on the
     same frames, per object; every ``every``-th test frame of each object."""
@@ -69,13 +78,9 @@ def antipodal_accuracy(run, dataset_dir, episodes_dir, split=None, fold=None, ev
     def scene(episode):
         """(grasp corners (G, 4, 2) world xy, object pose at the start, ObjectSpec) of an episode."""
         if episode not in cache:
-            path = episodes_dir / f"{episode}.h5"
-            with EpisodeFile(path) as f:
-                world = f.scene("grasps_world")[..., :2]
-            from evgrasp.detect.execute import read_episode  # noqa: PLC0415 (execute imports this module)
-
-            e = read_episode(path)  # the episode's own object: its library seed, or the user mesh it was made from
-            cache[episode] = (world, e.pose, e.spec())
+            with EpisodeFile(episodes_dir / f"{episode}.h5") as f:
+                cache[episode] = (f.scene("grasps_world")[..., :2], f.gt("object_pose")[0],
+                                  get_object(*episode_object(f)))
         return cache[episode]
 
     per_object = {}
