@@ -48,6 +48,7 @@ def _run(args):
     (["-m", "evgrasp.bench.record", "--step", "no_such_step", "--seconds", "0.1"],
      "--step 'no_such_step' is not a step of this rig"),
     (["-m", "sim.envs.procedural", "list", "abc"], "bad generated-object range 'gen:abc'"),
+    (["-m", "sim.envs.procedural", "list", "0-3", "--difficulty", "2", "1"], "--difficulty LO HI needs LO < HI"),
     (["-m", "evgrasp.tracking.study", "--report", "{tmp}", "--out", "{tmp}/run"], "is a folder; name the markdown page"),
     (["-m", "evgrasp.formats.chain", "{tmp}/rec.aedat4", "--steps", "{tmp}/s.json", "--out", "{tmp}/run", "--width",
       "240"], "--width and --height go together"),

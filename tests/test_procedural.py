@@ -36,7 +36,8 @@ def test_names_and_range_spelling():
     assert resolve_objects("gen:0-2") == ["gen_000000", "gen_000001", "gen_000002"]
     assert resolve_objects(["box_00", "gen:10-11"]) == ["box_00", "gen_000010", "gen_000011"]
     assert resolve_objects("gen_000009,mug_01") == ["gen_000009", "mug_01"]
-    for bad in ("gen:5-3", "gen:a-b", "gen:1-2-3"):
+    assert len(expand_generated("gen:5-1000004")) == 1_000_000  # the most one range names
+    for bad in ("gen:5-3", "gen:a-b", "gen:1-2-3", "gen:0-99999999999"):
         with pytest.raises(ValueError) as e:
             resolve_objects(bad)
         assert "\n" not in str(e.value) and "gen:" in str(e.value)

@@ -109,6 +109,9 @@ def parse_generated(name: str) -> int:
     return int(m.group(1))
 
 
+MAX_RANGE = 1_000_000  # names one gen:A-B may expand to (a list of them is built)
+
+
 def expand_generated(spec: str) -> list[str] | None:
     """'gen:0-999' -> [gen_000000, ..., gen_000999] (inclusive), 'gen:42' -> [gen_000042]; None if not that spelling."""
     if not isinstance(spec, str) or not spec.startswith("gen:"):
@@ -121,6 +124,9 @@ def expand_generated(spec: str) -> list[str] | None:
     b = int(m.group(2)) if m.group(2) is not None else a
     if b < a:
         raise ValueError(f"generated-object range {spec!r} is empty; write gen:A-B with A <= B")
+    if b - a + 1 > MAX_RANGE:
+        raise ValueError(f"generated-object range {spec!r} names {b - a + 1:,} objects; a run takes at most "
+                         f"{MAX_RANGE:,}: split the range")
     return [gen_name(i) for i in range(a, b + 1)]
 
 
@@ -552,6 +558,8 @@ def _main(argv=None):
         write_figure(out / "procedural_objects.png", expand_generated("gen:0-23"))
         print(f"wrote {out / 'procedural_objects.png'}")
         return
+    if a.difficulty is not None and not a.difficulty[0] < a.difficulty[1]:
+        raise ValueError(f"--difficulty LO HI needs LO < HI (objects with LO <= difficulty < HI), got {a.difficulty}")
     names = expand_generated(f"gen:{a.range}")
     t0 = time.perf_counter()
     kept = []
