@@ -47,8 +47,8 @@ def _run(args):
     (["-m", "evgrasp.bench.record", "--seconds", "-1"], "--seconds must be a positive number"),
     (["-m", "evgrasp.bench.record", "--step", "no_such_step", "--seconds", "0.1"],
      "--step 'no_such_step' is not a step of this rig"),
-    (["-m", "sim.envs.procedural", "list", "abc"], "bad generated-object range 'gen:abc'"),
-    (["-m", "sim.envs.procedural", "list", "0-3", "--difficulty", "2", "1"], "--difficulty LO HI needs LO < HI"),
+    (["-m", "sim.envs.catalogue", "list", "abc"], "bad generated-object range 'gen:abc'"),
+    (["-m", "sim.envs.catalogue", "list", "0-3", "--difficulty", "2", "1"], "--difficulty LO HI needs LO < HI"),
     (["-m", "evgrasp.tracking.study", "--report", "{tmp}", "--out", "{tmp}/run"], "is a folder; name the markdown page"),
     (["-m", "evgrasp.formats.chain", "{tmp}/rec.aedat4", "--steps", "{tmp}/s.json", "--out", "{tmp}/run", "--width",
       "240"], "--width and --height go together"),
@@ -60,6 +60,7 @@ def _run(args):
 def test_stage_commands_answer_user_errors_in_one_line(tmp_path, args, says):
     code, err = _run([a.format(tmp=tmp_path) for a in args])
     assert code == 2 and "Traceback" not in err, err
+    assert "RuntimeWarning" not in err, err  # e.g. runpy's, for a module the package has already imported
     assert says in err.strip().splitlines()[-1]
     assert not (tmp_path / "run").exists() and not (tmp_path / "paper").exists()  # nothing made for a bad call
 
