@@ -21,12 +21,13 @@ STEPS = [("led_good", 0, 300_000, "good"), ("led_bad", 400_000, 700_000, "bad"),
          ("object_dark", 800_000, 1_000_000, None), ("object_bright", 1_100_000, 1_300_000, None)]
 
 
-def static_rig_recording():
-    """A motionless four-LED rig: each LED step blinks its layout; the object-only steps hold noise only."""
+def static_rig_recording(lit=("good", "bad")):
+    """A motionless four-LED rig: each LED step blinks its layout (those in ``lit``; the others are dark); the
+    object-only steps hold noise only."""
     rng = np.random.default_rng(3)
     parts = []
     for name, t0, t1, leds in STEPS:
-        if leds:
+        if leds in lit:
             ev, _ = synthetic_leds(t1 - t0, GOOD if leds == "good" else BAD, PERIODS, rng=rng, noise_hz=1.0)
         else:
             n = int(5 * W * H * (t1 - t0) * 1e-6)
@@ -105,6 +106,19 @@ def test_multi_grasps_follow_the_annotation(tmp_path):
     # a static rig: every cycle's homography is near the identity, so the grasp stays where it was annotated
     assert multi.shape == (20, 1, 4, 2) and good.all()
     np.testing.assert_allclose(multi[:, 0], np.broadcast_to(corners[0], (20, 4, 2)), atol=1.0)
+
+
+@pytest.mark.parametrize("lit, code, says", [
+    (("good",), 0, "warning: no frame got the bad grasp: the LEDs of the LED-bad step were not tracked"),
+    ((), 1, "error: no frame got a grasp label: the LEDs of the LED-good and LED-bad steps were not tracked"),
+])
+def test_untracked_leds_are_reported(tmp_path, capsys, lit, code, says):
+    rec = write_recording(tmp_path / "rig.h5", static_rig_recording(lit), W, H)
+    assert main([str(rec), "--steps", str(steps_file(tmp_path / "s.json")), "--out", str(tmp_path / "o")]) == code
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(says)
+    summary = json.loads((tmp_path / "o/summary.json").read_text())  # the outputs stay, to look at
+    assert summary["frames_with_bad"] == 0 and (summary["frames_with_good"] > 0) == bool(lit)
+    assert (tmp_path / "o/trails.png").stat().st_size > 0
 
 
 def test_protocol_errors(tmp_path):
