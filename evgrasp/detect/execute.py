@@ -399,17 +399,24 @@ def main(argv=None):
                     help="calibrate: execute every labelled grasp of these episodes")
     ap.add_argument("--split")
     ap.add_argument("--fold", type=int)
-    ap.add_argument("--every", type=int, default=20, help="execute the top-1 of every N-th test frame of each object")
+    ap.add_argument("--every", type=int, help="execute the top-1 of every N-th test frame of each object (default 20)")
     ap.add_argument("--shake", action="store_true", help="shake after the hold: 2 cm vertical at 2 Hz for 1 s")
     ap.add_argument("--grip-force-n", type=float, help="grip force per finger, N (default 20, the 2F-85's lowest)")
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0, help="the baselines' seed")
+    ap.add_argument("--seed", type=int, help="the baselines' seed (default 0)")
     ap.add_argument("--mesh-dir", help="the folder of user meshes the episodes were generated with")
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--figure", help="--labels: write the success rates as a PNG here")
     a = ap.parse_args(argv)
-    if a.workers < 1 or a.every < 1:
-        raise ValueError(f"--workers and --every must be at least 1, got {a.workers}, {a.every}")
+    if a.labels:  # every labelled grasp: nothing to sample, no split, no baselines
+        given = [f"--{k}" for k in ("split", "fold", "every", "seed") if getattr(a, k) is not None]
+        if given:
+            raise ValueError(f"--labels executes every labelled grasp; {', '.join(given)} "
+                             f"appl{'y' if len(given) > 1 else 'ies'} to RUN DATASET EPISODES only: drop "
+                             f"{'them' if len(given) > 1 else 'it'}")
+    every = 20 if a.every is None else a.every
+    if a.workers < 1 or every < 1:
+        raise ValueError(f"--workers and --every must be at least 1, got {a.workers}, {every}")
     if a.figure and not a.labels:
         raise ValueError("--figure draws the calibration of --labels EPISODES_DIR; drop it or pass --labels")
     physics = _physics(a)
@@ -424,8 +431,8 @@ def main(argv=None):
         if len(a.paths) != 3:
             raise ValueError("pass RUN DATASET_DIR EPISODES_DIR (or --labels EPISODES_DIR to calibrate)")
         _episode_files(a.paths[2])  # checked before the detector runs over the test frames
-        res = execute_detections(*a.paths, split=a.split, fold=a.fold, every=a.every, physics=physics,
-                                 workers=a.workers, seed=a.seed, mesh_dir=a.mesh_dir)
+        res = execute_detections(*a.paths, split=a.split, fold=a.fold, every=every, physics=physics,
+                                 workers=a.workers, seed=0 if a.seed is None else a.seed, mesh_dir=a.mesh_dir)
         print(detections_markdown(res))
     if a.json:
         write_json_atomic(a.json, res, indent=1)
