@@ -1,5 +1,6 @@
-"""Grasps executed in MuJoCo physics (sim.envs.gripper) and the pixel -> table -> object mapping
-(evgrasp.detect.execute)."""
+"""Grasps executed in MuJoCo physics (sim.envs.gripper), the pixel -> table -> object mapping
+(evgrasp.detect.execute), and RUN DATASET EPISODES end to end through detect.execute and studies.antipodal."""
+import dataclasses
 import json
 
 import numpy as np
@@ -110,19 +111,23 @@ def test_pixels_map_back_to_the_object_frame():
     assert np.allclose(H / H[2, 2], Hfit / Hfit[2, 2], rtol=1e-4, atol=1e-3)  # the fit: float32 inside OpenCV
 
 
-def _write_episode(path, obj_name, labels_xy, good, reason, pos=(0.0, 0.0, 0.0), yaw=0.0):
-    """A minimal episode file holding what the executor reads: the object, its pose, the grasp labels."""
+def _write_episode(path, obj_name, labels_xy, good, reason, pos=(0.0, 0.0, 0.0), yaw=0.0, cam_pose=np.eye(4),
+                   duration_us=2000):
+    """A minimal episode file holding what the executor reads: the object, its pose, the grasp labels, a fixed
+    camera pose at 1 kHz; returns the labels in world xy (G, 4, 2)."""
     c, s = np.cos(yaw), np.sin(yaw)
     world = np.concatenate([np.asarray(labels_xy) @ np.array([[c, -s], [s, c]]).T + np.asarray(pos)[:2],
                             np.zeros((len(labels_xy), 4, 1))], axis=-1)
     pose = np.r_[pos, np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+    t = np.arange(0, duration_us, 1000)
+    path.parent.mkdir(parents=True, exist_ok=True)
     with EpisodeWriter(path, width=240, height=180, K=DAVIS240.K,
                        attrs={"object": obj_name, "config": {"rig": {"object_seed": 0, "mesh_dir": None}}}) as w:
-        w.set_group("gt", {"t_us": np.array([0, 1000]), "object_pose": np.stack([pose, pose]),
-                           "cam_pose": np.stack([np.eye(4)] * 2)})
+        w.set_group("gt", {"t_us": t, "object_pose": np.stack([pose] * len(t)), "cam_pose": np.stack([cam_pose] * len(t))})
         w.set_group("scene", {"grasps_world": world, "grasps_good": np.asarray(good),
                               "grasps_reason": np.asarray(reason)})
-        w.close(2000)
+        w.close(duration_us)
+    return world[..., :2]
 
 
 def test_read_episode_returns_object_frame_labels(tmp_path):
@@ -223,3 +228,106 @@ def test_agreement_of_two_verdicts():
         {"both": 2, "first_only": 1, "second_only": 1, "neither": 1}
     with pytest.raises(ValueError, match="one verdict per frame"):
         agreement([True], [True, False])
+
+
+# --- end to end: RUN DATASET EPISODES through detect.execute and studies.antipodal ------------------------------
+
+P_CAM = np.eye(4)  # a camera 0.4 m above the table, looking straight down (OpenCV axes: z forward)
+P_CAM[:3, :3] = np.diag([1.0, -1.0, -1.0])
+P_CAM[:3, 3] = (0.0, 0.0, 0.40)
+
+
+@pytest.fixture(scope="module")
+def detection_case(tmp_path_factory):
+    """Two objects, one episode each (the object moved and turned on the table), 4 frames each; each frame's top-1
+    is made up (a monkeypatched detector, ``fake_top1``). The labels: two short-side grasps (good), the long side
+    (too wide) and a grasp off the object."""
+    import torch
+
+    from evgrasp.dataset.format import write_dataset, write_splits
+    from evgrasp.dataset.splits import make_splits
+    from evgrasp.detect.model import CPU, build_detector
+
+    root = tmp_path_factory.mktemp("e2e")
+    objects = ("box_00", "box_01")
+    frames, meta, multi, names = [], {k: [] for k in ("t0_us", "t1_us", "episode", "object", "lighting")}, [], []
+    for o, name in enumerate(objects):
+        ex, ey = get_object(name).extents_m[:2]
+        short, long_ = (np.pi / 2, 0.0) if ey < ex else (0.0, np.pi / 2)
+        labels = np.stack([rect((0.0, 0.0), short, min(ex, ey) + 0.016), rect((0.01, 0.0), short, min(ex, ey) + 0.016),
+                           rect((0.0, 0.0), long_, max(ex, ey) + 0.016), rect((0.0, 0.15), 0.0, 0.05)])
+        world = _write_episode(root / "episodes" / f"{name}-00.h5", name, labels, [True, True, False, False],
+                               ["antipodal", "antipodal", "too_wide", "off_object"], pos=(0.03 * o, -0.01, 0.0),
+                               yaw=0.5 + o, cam_pose=P_CAM, duration_us=100_000)
+        px = project(np.c_[world.reshape(-1, 2), np.zeros(16)], P_CAM, DAVIS240.K)[0].reshape(4, 4, 2)
+        for k in range(4):
+            f = np.zeros((180, 240, 3), np.uint8)
+            f[0, 0, 0] = 10 * o + k  # which frame it is, for fake_top1
+            frames.append(f)
+            multi.append(px)
+            names.append(name)
+            for key, v in (("t0_us", 20_000 * k), ("t1_us", 20_000 * (k + 1)), ("episode", o), ("object", o),
+                           ("lighting", k % 2)):
+                meta[key].append(v)
+    multi = np.stack(multi).astype(np.float32)
+    grasps = {}
+    for s in ("gt", "tracked"):
+        grasps.update({f"{s}/good": multi[:, 0], f"{s}/bad": multi[:, 2], f"{s}/multi": multi,
+                       f"{s}/multi_good": np.tile([True, True, False, False], (len(multi), 1))})
+    ds = root / "dataset"
+    write_dataset(ds, np.stack(frames), {k: np.asarray(v) for k, v in meta.items()}, grasps,
+                  episodes=[f"{n}-00" for n in objects], objects=list(objects))
+    splits = make_splits(np.asarray(names), k=2, seed=0)
+    write_splits(ds, splits)
+    fold = next(i for i, f in enumerate(splits["object_wise"]["folds"]) if 0 in f)  # the fold testing box_00
+    cfg = dataclasses.replace(CPU, input_hw=(64, 96), width_mult=0.125)
+    (root / "run").mkdir()
+    torch.save({"model": build_detector(cfg).state_dict(), "config": cfg.to_dict(), "split": "object_wise",
+                "fold": fold, "train": {}}, root / "run" / "last.pt")
+    # the made-up top-1 of box_00's four frames: good label 0, good label 1, the too-wide long side, off the object
+    return root, fold, {k: multi[k, k] for k in range(4)}
+
+
+@pytest.fixture
+def fake_top1(monkeypatch, detection_case):
+    from evgrasp.detect.infer import Detections, GraspDetector
+
+    top = detection_case[2]
+
+    def predict_batch(self, frames):
+        out = []
+        for f in frames:
+            c = np.asarray(top[int(f[0, 0, 0]) % 10], np.float64)[None]
+            out.append(Detections(np.zeros((1, 5)), c, np.ones(1), np.ones(1, np.int64)))
+        return out
+
+    monkeypatch.setattr(GraspDetector, "predict_batch", predict_batch)
+
+
+def test_execute_detections_end_to_end(detection_case, fake_top1, tmp_path):
+    root, fold, _ = detection_case
+    out = tmp_path / "ex.json"
+    assert main([str(root / "run"), str(root / "dataset"), str(root / "episodes"), "--every", "1", "--fold",
+                 str(fold), "--json", str(out)]) == 0
+    r = json.loads(out.read_text())["runs"][0]
+    assert r["n_frames"] == 4 and r["split"] == "object_wise"
+    det = r["executed"]["detector"]
+    # the two good labels are lifted, the too-wide and the off-object rectangles are not
+    assert det["n"] == 4 and det["success"] == 2 and det["by_object"]["box_00"]["n"] == 4
+    assert r["rectangle"]["success"] == 2 and r["antipodal"]["success"] == 2
+    assert r["labelled_good"]["n"] == 2 and r["labelled_good"]["success"] == 2  # box_00's two good labels
+    assert r["ratio_to_labelled"] == pytest.approx(0.5)
+    assert {"mean_centre", "train_mean", "nearest_neighbour"} <= set(r["executed"])
+    assert all(v["n"] == 4 for v in r["executed"].values())
+
+
+def test_antipodal_study_end_to_end(detection_case, fake_top1, tmp_path):
+    from evgrasp.studies.antipodal import main as antipodal_main
+
+    root, fold, _ = detection_case
+    out = tmp_path / "a.json"
+    assert antipodal_main([str(root / "run"), str(root / "dataset"), str(root / "episodes"), "--every", "1",
+                           "--fold", str(fold), "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["frames"] == 4 and r["per_object"]["box_00"]["frames"] == 4
+    assert r["antipodal"] == pytest.approx(0.5) and r["rectangle"] == pytest.approx(0.5)
