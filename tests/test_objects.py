@@ -286,7 +286,7 @@ def _one_line(exc):
 def test_errors_unknown_and_bad_selection():
     with pytest.raises(ValueError) as e:
         build_object("teapot_00")
-    assert "python -m sim.envs.objects" in _one_line(e)
+    assert "python -m sim.envs.catalogue library" in _one_line(e)
     with pytest.raises(ValueError) as e:
         resolve_objects("box_00,teapot")
     assert "teapot" in _one_line(e)
@@ -373,3 +373,16 @@ def test_deterministic_across_processes():
                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     here = hashlib.sha256(build_object("glue_gun_04", 3).mesh.vertices.tobytes()).hexdigest()
     assert out.stdout.strip() == here
+
+
+def test_catalogue_lists_the_library_without_warnings():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-m", "sim.envs.catalogue", "library"], cwd=root, capture_output=True,
+                       text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(root)})
+    assert r.returncode == 0 and "Warning" not in r.stderr, r.stderr
+    assert r.stdout.split() == list(OBJECT_NAMES)

@@ -1,10 +1,11 @@
-"""The generated objects' catalogue (sim.envs.procedural): list a seed range with kind and difficulty, or draw
-a grid of them.
+"""The objects' catalogue: list the generated objects of a seed range (sim.envs.procedural) with kind and
+difficulty, draw a grid of them, or list the library's names (sim.envs.objects).
 
     python -m sim.envs.catalogue list 0-99 [--difficulty LO HI] [--json PATH]
     python -m sim.envs.catalogue figure [--out docs/figures]
+    python -m sim.envs.catalogue library
 
-A module of its own, not procedural's ``__main__``: the package sim.envs imports procedural, and running an
+A module of its own, not procedural's or objects' ``__main__``: the package sim.envs imports both, and running an
 imported module with ``-m`` executes it a second time.
 """
 from __future__ import annotations
@@ -14,6 +15,7 @@ import dataclasses
 import numpy as np
 
 from evgrasp.cli import run_cli
+from sim.envs.objects import OBJECT_NAMES
 from sim.envs.procedural import build_generated, expand_generated, generated_info
 
 __all__ = ["write_figure"]
@@ -49,12 +51,13 @@ def write_figure(path, names, cols: int = 6) -> None:
 
 
 def _main(argv=None):
-    """python -m sim.envs.catalogue list 0-99 [--difficulty LO HI] | figure [--out docs/figures]"""
+    """python -m sim.envs.catalogue list 0-99 [--difficulty LO HI] | figure [--out docs/figures] | library"""
     import argparse
     import time
     from pathlib import Path
 
-    ap = argparse.ArgumentParser(description="generated objects: list them with kind and difficulty, or draw a grid")
+    ap = argparse.ArgumentParser(description="objects: list generated ones with kind and difficulty, draw a grid "
+                                             "of them, or list the library's names")
     sub = ap.add_subparsers(dest="cmd", required=True)
     ls = sub.add_parser("list", help="names, kinds and difficulty of a seed range")
     ls.add_argument("range", help="seeds A-B (inclusive), e.g. 0-99")
@@ -62,7 +65,11 @@ def _main(argv=None):
     ls.add_argument("--json", default=None, metavar="PATH", help="also write the listed objects' GenInfo as JSON")
     fg = sub.add_parser("figure", help="procedural_objects.png: the first 24 generated objects")
     fg.add_argument("--out", default="docs/figures")
+    sub.add_parser("library", help="the library objects' names, one per line")
     a = ap.parse_args(argv)
+    if a.cmd == "library":
+        print("\n".join(OBJECT_NAMES))
+        return
     if a.cmd == "figure":
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)

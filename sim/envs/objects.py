@@ -9,7 +9,7 @@ Objects made of parts (a handle and a head, jaws and grips) keep the parts with 
 colour role each (``ObjectSpec.parts``), for the colour regions of sim.envs.looks.
 Sources and derivation of every number: ``sim/assets/objects/README.md``.
 
-List the default names with ``python -m sim.envs.objects``.
+List the default names with ``python -m sim.envs.catalogue library``.
 """
 from __future__ import annotations
 
@@ -440,7 +440,7 @@ def _rng_for(name: str, seed: int) -> np.random.Generator:
 
 
 def _unknown(name) -> ValueError:
-    return ValueError(f"unknown object {name!r}; list the names with `python -m sim.envs.objects` "
+    return ValueError(f"unknown object {name!r}; list the names with `python -m sim.envs.catalogue library` "
                       f"(sim.envs.objects.OBJECT_NAMES) or pass mesh_dir for your own meshes")
 
 
@@ -628,6 +628,3 @@ def add_object(spec: mujoco.MjSpec, obj: ObjectSpec, pos=(0.0, 0.0, 0.0), name: 
     g.friction = list(friction)
     return body
 
-
-if __name__ == "__main__":
-    print("\n".join(OBJECT_NAMES))
