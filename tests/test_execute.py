@@ -123,7 +123,8 @@ def _write_episode(path, obj_name, labels_xy, good, reason, pos=(0.0, 0.0, 0.0),
     path.parent.mkdir(parents=True, exist_ok=True)
     with EpisodeWriter(path, width=240, height=180, K=DAVIS240.K,
                        attrs={"object": obj_name, "config": {"rig": {"object_seed": 0, "mesh_dir": None}}}) as w:
-        w.set_group("gt", {"t_us": t, "object_pose": np.stack([pose] * len(t)), "cam_pose": np.stack([cam_pose] * len(t))})
+        w.set_group("gt", {"t_us": t, "object_pose": np.stack([pose] * len(t)),
+                           "cam_pose": np.stack([cam_pose] * len(t))})
         w.set_group("scene", {"grasps_world": world, "grasps_good": np.asarray(good),
                               "grasps_reason": np.asarray(reason)})
         w.close(duration_us)

@@ -333,12 +333,14 @@ def main(argv=None) -> int:
     print(f"{s['frames']} frames ({s['frames_with_good']} with the good grasp, {s['frames_with_bad']} with the bad one)"
           f" -> {a.out}/dataset; tracks, trails.png and annotations.h5 in {a.out}")
     missing = [k for k in ("good", "bad") if not s[f"frames_with_{k}"]]
-    if missing:
-        what = "no frame got a grasp label" if len(missing) == 2 else f"no frame got the {missing[0]} grasp"
-        print(f"{'error' if len(missing) == 2 else 'warning'}: {what}: the LEDs of the LED-{' and LED-'.join(missing)} "
-              f"step{'s' if len(missing) == 2 else ''} were not tracked (see {a.out}/trails.png); check the steps file's times and the LED periods "
-              f"against the recording, then rerun with --overwrite", file=sys.stderr)
-    return 1 if len(missing) == 2 else 0
+    if missing:  # nothing tracked: an error; one LED step untracked: a warning
+        both = len(missing) == 2
+        what = "no frame got a grasp label" if both else f"no frame got the {missing[0]} grasp"
+        print(f"{'error' if both else 'warning'}: {what}: the LEDs of the LED-{' and LED-'.join(missing)} "
+              f"step{'s' if both else ''} were not tracked (see {a.out}/trails.png); check the steps file's times "
+              f"and the LED periods against the recording, then rerun with --overwrite", file=sys.stderr)
+        return 1 if both else 0
+    return 0
 
 
 if __name__ == "__main__":

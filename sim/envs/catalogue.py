@@ -10,11 +10,15 @@ imported module with ``-m`` executes it a second time.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import time
+from pathlib import Path
 
 import numpy as np
 
 from evgrasp.cli import run_cli
+from evgrasp.io import write_json_atomic
 from sim.envs.objects import OBJECT_NAMES
 from sim.envs.procedural import build_generated, expand_generated, generated_info
 
@@ -52,10 +56,6 @@ def write_figure(path, names, cols: int = 6) -> None:
 
 def _main(argv=None):
     """python -m sim.envs.catalogue list 0-99 [--difficulty LO HI] | figure [--out docs/figures] | library"""
-    import argparse
-    import time
-    from pathlib import Path
-
     ap = argparse.ArgumentParser(description="objects: list generated ones with kind and difficulty, draw a grid "
                                              "of them, or list the library's names")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -89,8 +89,6 @@ def _main(argv=None):
                   f"attempt {info.attempt} {' '.join(info.parts)}")
     print(f"{len(kept)} of {len(names)} objects in {time.perf_counter() - t0:.1f} s")
     if a.json:
-        from evgrasp.io import write_json_atomic
-
         write_json_atomic(Path(a.json), kept)
 
 
