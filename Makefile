@@ -4,13 +4,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	# The CPU build of torch, pinned so pip never pulls the multi-GB CUDA build.
 	$(BIN)/pip install -q torch==2.13.0
-	# The formats extra (dv-processing for AEDAT 4, tonic) so that every test runs, none skips.
-	$(BIN)/pip install -q -e '.[formats]'
+	# The formats extra (dv-processing for AEDAT 4, tonic) so that every test runs, none skips; the libraries
+	# that make an episode's bytes at the versions of constraints.txt.
+	$(BIN)/pip install -q -c constraints.txt -e '.[formats]'
 	touch $(STAMP)
 
 .PHONY: install demo test test-slow bench paper paper-quick clean

@@ -93,3 +93,16 @@ def test_no_import_cycles():
     state.clear()
     with pytest.raises(AssertionError, match="import cycle"):
         visit("a")
+
+
+def test_constraints_pin_the_byte_libraries():
+    """constraints.txt (what `make install` installs) pins exactly the libraries the episodes' bytes depend on,
+    each to one version, and names no other."""
+    from pathlib import Path
+
+    from evgrasp.seeding import BYTE_LIBRARIES
+
+    lines = (Path(__file__).resolve().parent.parent / "constraints.txt").read_text().splitlines()
+    pins = dict(line.split("==") for line in lines if line.strip() and not line.startswith("#"))
+    assert sorted(pins) == sorted(BYTE_LIBRARIES)
+    assert all(v.strip() and v.replace(".", "").isalnum() for v in pins.values()), pins
