@@ -29,7 +29,7 @@ __all__ = [
     "rect_iou", "rect_iou_matrix", "angle_diff", "grasp_angle",
     "is_correct", "top1_correct", "top1_accuracy", "paper_tables", "tables_markdown", "binomial_ci",
     "pct_interval", "pct_mean_interval", "HEADLINE", "STRICT", "THRESHOLDS", "top1_hits", "hits_summary",
-    "threshold_summary", "acceptance_summary",
+    "label_blind_hits", "threshold_summary", "acceptance_summary",
     "MISS_MODES", "miss_modes", "miss_summary", "object_bootstrap", "two_level_bootstrap", "object_intervals",
 ]
 
@@ -229,6 +229,24 @@ def top1_hits(preds_per_image: Sequence, gts_per_image: Sequence, scores_per_ima
     tables = _top1_tables(preds_per_image, gts_per_image, scores_per_image)
     ok = np.array([[bool(np.any((iou > j) & (d <= a))) for j, a in thresholds] for iou, d in tables], bool)
     return ok.reshape(len(tables), len(thresholds))
+
+
+def label_blind_hits(candidates_per_image: Sequence, gts_per_image: Sequence, thresholds=THRESHOLDS) -> np.ndarray:
+    """(N, T) float: per image, the share of its candidate rectangles (C_i, 4, 2) that match one of its ground
+    truths at each (Jaccard, angle) pair: the expected :func:`top1_hits` of a predictor whose top-1 is one
+    candidate drawn uniformly.  With an image's every exact good grasp as the candidates and the few scored labels
+    as the ground truths, it is what a detector that finds true good grasps, blind to which ones were labelled,
+    scores.  Images without a candidate or without ground truth score 0 (misses)."""
+    if len(candidates_per_image) != len(gts_per_image):
+        raise ValueError(f"got candidates for {len(candidates_per_image)} images and ground truth for "
+                         f"{len(gts_per_image)}; pass one entry per image in both")
+    out = np.zeros((len(gts_per_image), len(thresholds)))
+    for i, (cand, gts) in enumerate(zip(candidates_per_image, gts_per_image)):
+        c, g = _as_rects(cand, "candidates"), _as_rects(gts, "gts")
+        if c.shape[0] and g.shape[0]:
+            iou, dang = _match(c, g)
+            out[i] = [np.any((iou > j) & (dang <= a), axis=1).mean() for j, a in thresholds]
+    return out
 
 
 # Why a top-1 prediction misses (:func:`miss_modes`), in order of precedence.

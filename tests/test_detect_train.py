@@ -11,7 +11,7 @@ import torch
 from evgrasp import metrics
 from evgrasp.detect.data import (GraspFrames, augment, complete_mask, frame_to_tensor, positive_corners, read_frames,
                                  read_info, read_positives, split_indices)
-from evgrasp.detect.evaluate import HEADLINE_GOOD, evaluate
+from evgrasp.detect.evaluate import HEADLINE_GOOD, evaluate, label_blind_per_object
 from evgrasp.detect.infer import GraspDetector, load_checkpoint
 from evgrasp.detect.model import CPU, build_detector, load_vgg16_weights, register_backbone
 from evgrasp.detect.priors import default_boxes
@@ -407,12 +407,35 @@ def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
     assert modes["hit"] == pytest.approx(src["detector"]["accuracy"][0])
     assert modes["unlabelled"] * modes["n_images"] == pytest.approx(src["n_without_gt"])
     assert "| shifted, wrong angle | elsewhere |" in md
+    # the label-blind reference at the headline's density, the labels' alone (not against every label)
+    lb = src["label_blind"]
+    assert "label_blind" not in r["by_source_all_labels"]["gt"] and "Label-blind reference" in md
+    assert lb["per_object"] == pytest.approx({o: v["label_blind"] for o, v in label_blind_per_object(
+        tiny_dataset, "object_wise", 0, "gt", HEADLINE_GOOD).items()})
     # --split all: every frame of the dataset, only the baseline that needs no training frames
     from evgrasp.detect.evaluate import main as evaluate_main
     evaluate_main([str(run), str(tiny_dataset), "--split", "all", "--out", str(tmp_path / "eval_all")])
     ra = json.loads((tmp_path / "eval_all" / "results.json").read_text())["runs"][0]
     assert ra["split"] == "all" and ra["n_frames"] == info.n_frames
     assert list(ra["by_source"]["gt"]["baselines"]) == ["mean_centre"]
+
+
+def test_label_blind_reference_against_the_files_arrays(tiny_dataset):
+    """label_blind_per_object at one good multi-grasp per frame: per object, the mean over its test frames of the
+    share of the frame's good grasps (good multi-grasp slots and the marked grasp, from the file) that the
+    rectangle metric accepts against the scored ones (the first good slot and the marked grasp)."""
+    _, te = split_indices(tiny_dataset, "object_wise", 0)
+    info = read_info(tiny_dataset)
+    with h5py.File(tiny_dataset / "dataset.h5", "r") as f:
+        good, multi, mg = (f[f"grasps/gt/{n}"][()][te] for n in ("good", "multi", "multi_good"))
+    shares = []
+    for g, m, flag in zip(good, multi, mg):
+        every = [m[k] for k in np.flatnonzero(flag) if np.isfinite(m[k]).all()] + [g]
+        shares.append(np.mean([metrics.is_correct(c, np.stack([every[0], g])) for c in every]))
+    assert 0 < min(shares) and min(shares) < 1  # the density drops labels the draw can land on
+    per = label_blind_per_object(tiny_dataset, "object_wise", 0, "gt", 1)
+    for o in np.unique(info.object_id[te]):
+        assert per[info.objects[o]]["label_blind"] == pytest.approx(np.mean(np.array(shares)[info.object_id[te] == o]))
 
 
 def test_train_config_errors():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from evgrasp.metrics import object_bootstrap
-from evgrasp.studies.folds import fold_scores, main, pool
+from evgrasp.studies.folds import check_folds, fold_scores, main, pool
 
 
 def _results(fold, per, split="family_wise", dataset="/d", all_labels=None):
@@ -36,7 +36,7 @@ def test_pooled_scores_are_frame_weighted_over_every_fold_and_match_the_object_b
 def test_folds_must_be_distinct_disjoint_folds_of_one_split():
     f0, f1 = fold_scores(_results(0, F0)), fold_scores(_results(1, F1))
     with pytest.raises(ValueError, match="at least two folds"):
-        pool([f0])
+        check_folds([f0], [f0["per_object"]])
     with pytest.raises(ValueError, match="given twice"):
         pool([f0, fold_scores(_results(0, F1))])
     with pytest.raises(ValueError, match="a is a test object of folds 0 and 1"):
@@ -163,3 +163,25 @@ def test_bootstrap_count_and_executions_are_checked(tmp_path):
             run(str(tmp_path))
         with pytest.raises(ValueError, match="does not exist"):
             run(str(tmp_path / "no" / "c.json"))
+
+
+def test_the_label_blind_reference_is_pooled_beside_the_detector_and_is_not_a_baseline():
+    """--label-blind: the reference an evaluation recorded joins each object's scores; it scores above every
+    baseline here and still is not what the margin is taken over; the detector minus it is paired by object."""
+    blind = [{"a": 0.9, "b": 0.8}, {"c": 0.6}]
+    res = []
+    for fold, per, lb in ((0, F0, blind[0]), (1, F1, blind[1])):
+        r = _results(fold, per)
+        r["runs"][0]["good_per_object"] = 6
+        r["runs"][0]["by_source"]["gt"]["label_blind"] = {"per_object": lb}
+        res.append(r)
+    p = pool([fold_scores(r, label_blind=True) for r in res], n_boot=2000, seed=3)
+    w = np.array([100, 300, 200])
+    assert p["scorers"]["label_blind"]["pooled"][0] == pytest.approx((90 + 240 + 120) / 600)
+    assert p["margin"]["over"] == "train_mean"
+    assert p["vs_reference"]["label_blind"] == pytest.approx(object_bootstrap([0.5 - 0.9, 0.7 - 0.8, 0.8 - 0.6], w,
+                                                                              2000, 3))
+    with pytest.raises(ValueError, match="label density"):
+        fold_scores(_results(0, F0), label_blind=True)  # scored against every label: nothing to be blind to
+    single = pool([fold_scores(_results(0, F0))], n_boot=500)  # one evaluation: its own scores
+    assert single["n_objects"] == 2 and single["scorers"]["detector"]["folds"] == pytest.approx([(50 + 210) / 400])

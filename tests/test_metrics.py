@@ -251,3 +251,23 @@ def test_pct_interval_hand_worked():
     assert M.pct_interval((0.1234, 0.5)) == "[12.3, 50.0]"
     assert M.pct_interval((-0.02, 0.031), "+") == "[-2.0, +3.1]"
     assert M.pct_interval(None) == "-" and M.pct_interval((float("nan"), float("nan")), "+") == "-"
+
+
+def test_label_blind_hits_is_the_mean_top1_of_each_candidate():
+    """Hand-worked: of three true good grasps, one is the scored label, one crosses it at 90 deg, one lies 40 px
+    away: a draw among them is accepted a third of the time at every threshold; frames without candidates or
+    without labels are misses.  Then against the brute force: each candidate scored as a top-1 on its own."""
+    lab = grasp_to_corners(np.array([50.0, 40.0, 30.0, 12.0, 20.0]))
+    cross = grasp_to_corners(np.array([50.0, 40.0, 30.0, 12.0, 110.0]))
+    far = grasp_to_corners(np.array([90.0, 40.0, 30.0, 12.0, 20.0]))
+    cands = [np.stack([lab, cross, far]), np.zeros((0, 4, 2)), np.stack([lab])]
+    gts = [lab[None], lab[None], np.zeros((0, 4, 2))]
+    np.testing.assert_allclose(M.label_blind_hits(cands, gts), [[1 / 3] * 4, [0] * 4, [0] * 4])
+    rng = np.random.default_rng(4)
+    cands = [grasp_to_corners(np.column_stack([rng.uniform(30, 70, (n, 2)), rng.uniform(10, 40, (n, 2)),
+                                               rng.uniform(0, 180, n)])) for n in (1, 5, 9)]
+    gts = [c[:2] for c in cands]
+    brute = [np.mean([M.top1_hits([c[None]], [g])[0] for c in cs], axis=0) for cs, g in zip(cands, gts)]
+    np.testing.assert_allclose(M.label_blind_hits(cands, gts), brute)
+    with pytest.raises(ValueError, match="one entry per image"):
+        M.label_blind_hits(cands, gts[:2])

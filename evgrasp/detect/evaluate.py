@@ -37,7 +37,7 @@ from .data import (EVAL_SPLITS, SOURCES, labelled_sources, read_frames, read_inf
 from .infer import SCORES, GraspDetector, load_checkpoint, trained_bf16
 
 __all__ = ["find_runs", "predict_frames", "good_per_object", "per_object_top1", "score_source", "evaluate_run",
-           "summary_rows", "evaluate", "plot_detections", "time_inference"]
+           "label_blind_per_object", "summary_rows", "evaluate", "plot_detections", "time_inference"]
 
 LIGHT = {1: "Light", 0: "Dark"}  # row labels of the paper's tables
 # The headline's label density: each frame is scored against the first HEADLINE_GOOD good multi-grasps of its
@@ -124,13 +124,37 @@ def score_source(dataset_dir, idx, train_idx, dets, source: str, seed: int = 0, 
     src["best_baseline"] = best
     src["margin"] = src["detector"]["accuracy"][0] - head[best]
     src["bad_accepted"] = metrics.acceptance_summary(list(bad), gts)
-    names = info.objects or tuple(str(i) for i in range(int(info.object_id.max()) + 1 if len(info.object_id) else 0))
-    objects = [names[o] for o in info.object_id[idx]]
+    objects = _object_names(info, idx)
     src["good_per_object"] = good_per_object(gts, objects)
     src["per_object"] = per_object_top1(objects, {name: h[:, 0] for name, h in hits.items()})  # (25 %, 30°)
     # the test objects, not the frames, as the unit: the interval to compare runs and baselines with
     src["object_ci95"] = metrics.object_intervals(src["per_object"], margin_over=best, seed=seed)
+    if max_multi is not None:  # scored against a few labels: what a true good grasp, blind to which, scores
+        blind = metrics.label_blind_hits(read_positives(dataset_dir, idx, source, None), gts)
+        per = per_object_top1(objects, {"detector": hits["detector"][:, 0], "label_blind": blind[:, 0]})
+        acc = blind.mean(0) if len(blind) else np.full(len(metrics.THRESHOLDS), np.nan)
+        src["label_blind"] = {"accuracy": [float(v) for v in acc], "thresholds": [list(t) for t in metrics.THRESHOLDS],
+                              "per_object": {o: v["label_blind"] for o, v in per.items()},
+                              "object_ci95": metrics.object_intervals(per, margin_over="label_blind", seed=seed)}
     return src
+
+
+def label_blind_per_object(dataset_dir, split: str, fold: int, source: str = "gt",
+                           good_per_object: int = HEADLINE_GOOD) -> dict:
+    """{object: {"frames": n, "label_blind": share}}: the label-blind reference (metrics.label_blind_hits, at
+    (25 %, 30°)) on the test frames of fold ``fold`` of ``split`` ("all": every frame), scored at the density
+    ``good_per_object``: what :func:`score_source` records, from the labels alone (no checkpoint)."""
+    idx = split_indices(dataset_dir, split, fold)[1]
+    info = read_info(dataset_dir)
+    blind = metrics.label_blind_hits(read_positives(dataset_dir, idx, source, None),
+                                     read_positives(dataset_dir, idx, source, good_per_object))
+    return per_object_top1(_object_names(info, idx), {"label_blind": blind[:, 0]})
+
+
+def _object_names(info, idx) -> list:
+    """The object name of each frame ``idx`` (its id as text in a dataset without names)."""
+    names = info.objects or tuple(str(i) for i in range(int(info.object_id.max()) + 1 if len(info.object_id) else 0))
+    return [names[o] for o in info.object_id[idx]]
 
 
 def evaluate_run(ckpt_path, dataset_dir, split=None, fold=None, all_frames=False, score="grasp", seed=0,
@@ -196,9 +220,9 @@ def _per_object(counts: dict) -> str:
     return "-" if not v else str(v[0]) if v[0] == v[-1] else f"{v[0]}-{v[-1]} (median {v[len(v) // 2]})"
 
 
-def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list, list]:
-    """Markdown rows of one run and source: the headline table's row, the baselines table's rows and the
-    miss-mode table's row."""
+def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list, list, list]:
+    """Markdown rows of one run and source: the headline table's row, the baselines table's rows, the
+    miss-mode table's row and the label-blind reference's row (none when scored against every label)."""
     d, b, oc = v["detector"], v["baselines"], v.get("object_ci95", {})
     head = (f"| {name} | {run} | {source} | {d['n_images']} | {v['n_without_gt']} | "
             f"{_per_object(v['good_per_object'])} | " + " | ".join(_pct_ci(d, i) for i in range(len(d["accuracy"])))
@@ -211,7 +235,13 @@ def summary_rows(name: str, run: str, source: str, v: dict) -> tuple[list, list,
     modes = v.get("miss_modes")
     miss = [f"| {name} | {run} | {source} | " + " | ".join(f"{100 * modes[m]:.1f}" for m in metrics.MISS_MODES)
             + " |"] if modes else []
-    return [head], base, miss
+    lb = v.get("label_blind")
+    blind = [] if not lb else [
+        f"| {name} | {run} | {source} | {100 * lb['accuracy'][0]:.1f} "
+        f"{metrics.pct_interval(lb['object_ci95'].get('label_blind'))} | {100 * lb['accuracy'][3]:.1f} | "
+        f"{100 * (d['accuracy'][0] - lb['accuracy'][0]):+.1f} "
+        f"{metrics.pct_interval(lb['object_ci95'].get('margin'), '+')} |"]
+    return [head], base, miss, blind
 
 
 def time_inference(detector: GraspDetector, frames: np.ndarray, n: int = 100, threads: int = 1) -> dict:
@@ -296,7 +326,7 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
         raise ValueError(f"{dataset_dir} has no '{source}' annotations; choose --source from {labelled}")
     out = Path(out) if out else (Path(run) if Path(run).is_dir() else Path(run).parent) / "eval"
     out.mkdir(parents=True, exist_ok=True)
-    results, table_rows, lines, base_lines, miss_lines = {"runs": []}, {}, [], [], []
+    results, table_rows, lines, base_lines, miss_lines, blind_lines = {"runs": []}, {}, [], [], [], []
     for ck in runs:
         r = evaluate_run(ck, dataset_dir, split, fold, all_frames, score, seed, good_per_object)
         idx, frames, dets = r.pop("_cache")
@@ -306,10 +336,11 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
                 table_rows.setdefault(label, {})[name] = r["by_source"][source][label]
         for key, tag in (("by_source", ""), ("by_source_all_labels", ", all labels")):
             for s, v in r.get(key, {}).items():
-                head, base, miss = summary_rows(name, Path(ck).parent.name, s + tag, v)
+                head, base, miss, blind = summary_rows(name, Path(ck).parent.name, s + tag, v)
                 lines += head
                 base_lines += base
                 miss_lines += miss
+                blind_lines += blind
         if timing:
             r["inference"] = time_inference(GraspDetector.from_checkpoint(ck), frames)
         results["runs"].append(r)
@@ -362,6 +393,14 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
           "prediction; a frame without a label:", "",
           "| split | run | annotations | " + " | ".join(metrics.MISS_MODES) + " |",
           "|---" * (3 + len(metrics.MISS_MODES)) + "|", *miss_lines]
+    if blind_lines:
+        md += ["", "Label-blind reference on the same frames (evgrasp.metrics.label_blind_hits): the expected score of "
+               "a top-1 drawn uniformly from the frame's every labelled good grasp, scored as the detector is. It is "
+               "what finding true good grasps scores without knowing which of them are labelled; it uses the exact "
+               "labels, so it is a reference, not a baseline, and it is not in the margin. Accuracy (%) [by object]:",
+               "", "| split | run | annotations | reference (25%, 30°) | reference (40%, 15°) | "
+               "detector − reference |",
+               "|---|---|---|---|---|---|", *blind_lines]
     for r in results["runs"]:
         if "inference" in r:
             t = r["inference"]

@@ -7,12 +7,18 @@ one test set: every scorer's frame-weighted mean over all the pooled objects, wi
 best pooled baseline, paired by object. Each fold's own score is printed beside it. A family-wise fold holds out
 a few kinds, and which kinds decides much of its score; the pool over folds is what "unseen kinds" means.
 
-    python -m evgrasp.studies.folds F0/results.json F1/results.json [...] [--all-labels] [--source gt] [--json F]
+    python -m evgrasp.studies.folds F0/results.json F1/results.json [...] [--all-labels | --label-blind]
+        [--source gt] [--json F]
     python -m evgrasp.studies.folds --executed E0.json E1.json [...] [--json F] [--figure F.png]
 
 ``--executed`` pools the folds' executed grasps instead (``evgrasp.detect.execute --json``, one run each): every
 scorer's top-1 lifted over all the pooled frames, the labelled good grasps' rate, and the ratio of the two (the
 detector's over the labels'), each with its object-bootstrap interval.
+
+``--label-blind`` adds the label-blind reference (``evgrasp.metrics.label_blind_hits``): a top-1 drawn among each
+frame's every labelled good grasp, scored at the evaluation's density. It is what finding true good grasps scores
+without knowing which of them are labelled; it is printed beside the detector, paired by object, and is not a
+baseline of the margin.
 """
 from __future__ import annotations
 
@@ -26,8 +32,12 @@ from evgrasp.cli import check_output_file, run_cli
 from evgrasp.io import write_json_atomic
 from evgrasp.metrics import object_bootstrap, pct_mean_interval
 
-__all__ = ["single_run", "check_per_object", "read_json", "fold_scores", "check_folds", "pool", "table", "pool_executed",
-           "executed_table", "executed_figure", "main"]
+# Scorers that are references, not baselines: they use the exact labels beyond the scored ones (the label-blind
+# draw among every good grasp, evgrasp.metrics.label_blind_hits), so the margin is not taken over them.
+REFERENCES = ("label_blind",)
+
+__all__ = ["REFERENCES", "single_run", "check_per_object", "read_json", "fold_scores", "check_folds", "pool", "table",
+           "pool_executed", "executed_table", "executed_figure", "main"]
 
 
 def single_run(results, what: str = "evaluation", needs=("by_source",)) -> dict:
@@ -57,16 +67,31 @@ def check_per_object(per) -> dict:
     return per
 
 
-def fold_scores(results: dict, source: str = "gt", all_labels: bool = False) -> dict:
+def fold_scores(results: dict, source: str = "gt", all_labels: bool = False, label_blind: bool = False) -> dict:
     """{"dataset", "split", "fold", "per_object": {object: {"frames": n, scorer: top-1 at (25 %, 30°)}}} of one
-    evaluation (evaluate's results.json, one run); ``all_labels``: the scores against every labelled grasp."""
+    evaluation (evaluate's results.json, one run); ``all_labels``: the scores against every labelled grasp;
+    ``label_blind``: with the label-blind reference as the scorer "label_blind" (the one the evaluation recorded,
+    else computed from its dataset's labels, ``evgrasp.detect.evaluate.label_blind_per_object``)."""
     key = "by_source_all_labels" if all_labels else "by_source"
     r = single_run(results, needs=("dataset", "split", "fold", "by_source"))
     if source not in r.get(key, {}):
         raise ValueError(f"the results have no per-object scores against '{source}'"
                          f"{' (all labels)' if all_labels else ''}; choose --source from {sorted(r['by_source'])}")
-    return {"dataset": r["dataset"], "split": r["split"], "fold": r["fold"],
-            "per_object": check_per_object(r[key][source].get("per_object"))}
+    per = check_per_object(r[key][source].get("per_object"))
+    if label_blind:
+        if all_labels or not r.get("good_per_object"):
+            raise ValueError("the label-blind reference needs scores at a label density (evaluate's default "
+                             "--good-per-object 6), not against every label; drop --all-labels or --label-blind")
+        stored = r[key][source].get("label_blind", {}).get("per_object")
+        if stored is None:
+            from evgrasp.detect.evaluate import label_blind_per_object  # torch: only when asked for
+            stored = {o: v["label_blind"] for o, v in label_blind_per_object(
+                r["dataset"], r["split"], r["fold"], source, r["good_per_object"]).items()}
+        if set(stored) != set(per):
+            raise ValueError(f"the label-blind reference covers other objects than the evaluation of fold {r['fold']} "
+                             f"({sorted(set(stored) ^ set(per))[:3]}...); was the dataset rebuilt since?")
+        per = {o: {**v, "label_blind": float(stored[o])} for o, v in per.items()}
+    return {"dataset": r["dataset"], "split": r["split"], "fold": r["fold"], "per_object": per}
 
 
 def read_json(path) -> object:
@@ -80,8 +105,11 @@ def read_json(path) -> object:
 def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     """The folds' per-object scores (:func:`fold_scores`) pooled: per scorer the interval over all objects and each
     fold's mean; the detector's margin over the best pooled baseline.  The folds must be distinct folds of one split
-    of one dataset, with disjoint test objects."""
-    check_folds(folds, [f["per_object"] for f in folds])
+    of one dataset, with disjoint test objects; one evaluation alone gives its own scores with their intervals."""
+    if len(folds) > 1:
+        check_folds(folds, [f["per_object"] for f in folds])
+    elif not folds:
+        raise ValueError("pool needs at least one evaluation")
     first = folds[0]
     numbers = [f["fold"] for f in folds]
     have = [set(s) for f in folds for s in f["per_object"].values()]
@@ -95,10 +123,13 @@ def pool(folds: list, n_boot: int = 10_000, seed: int = 0) -> dict:
     for k in scorers:
         per_fold = [float(col[k][r] @ w[r] / w[r].sum()) for r in fold_rows]
         out["scorers"][k] = {"pooled": object_bootstrap(col[k], w, n_boot, seed), "folds": per_fold}
-    baselines = [k for k in scorers if k != "detector"]
+    baselines = [k for k in scorers if k != "detector" and k not in REFERENCES]
     if "detector" in scorers and baselines:
         best = max(baselines, key=lambda k: out["scorers"][k]["pooled"][0])
         out["margin"] = {"over": best, "interval": object_bootstrap(col["detector"] - col[best], w, n_boot, seed)}
+    for k in REFERENCES:
+        if "detector" in scorers and k in scorers:
+            out.setdefault("vs_reference", {})[k] = object_bootstrap(col["detector"] - col[k], w, n_boot, seed)
     return out
 
 
@@ -109,11 +140,14 @@ def table(p: dict) -> str:
             f"{p['n_frames']:,} frames, top-1 at (25 %, 30°), % [object-bootstrap 95 %]", "",
             "| scorer | pooled | " + " | ".join(f"fold {f}" for f in folds) + " |",
             "|---|---|" + "---|" * len(folds)]
-    rows += [f"| {k} | {pct_mean_interval(v['pooled'])} | " + " | ".join(f"{100 * x:.1f}" for x in v["folds"])
-             + " |" for k, v in p["scorers"].items()]
+    rows += [f"| {k}{' (reference)' if k in REFERENCES else ''} | {pct_mean_interval(v['pooled'])} | "
+             + " | ".join(f"{100 * x:.1f}" for x in v["folds"]) + " |" for k, v in p["scorers"].items()]
     if "margin" in p:
         rows += ["", f"The detector's margin over the best pooled baseline ({p['margin']['over']}), paired by object: "
                      f"{pct_mean_interval(p['margin']['interval'], '+')} points"]
+    for k, v in p.get("vs_reference", {}).items():
+        rows += ["", f"The detector minus the {k} reference (not a baseline: it knows every exact good grasp), "
+                     f"paired by object: {pct_mean_interval(v, '+')} points"]
     return "\n".join(rows)
 
 
@@ -244,6 +278,9 @@ def main(argv=None) -> int:
     ap.add_argument("--executed", action="store_true", help="pool executed grasps (detect.execute --json files)")
     ap.add_argument("--source", default="gt", help="annotation source scored against (gt or tracked)")
     ap.add_argument("--all-labels", action="store_true", help="the scores against every labelled grasp")
+    ap.add_argument("--label-blind", action="store_true",
+                    help="add the label-blind reference: a draw among each frame's every labelled good grasp, "
+                         "scored at the evaluation's density (computed from the dataset when not recorded)")
     ap.add_argument("--boot", type=int, default=10_000, help="bootstrap resamples")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="also write the pooled scores here")
@@ -271,7 +308,7 @@ def main(argv=None) -> int:
     folds = []
     for path in a.results:
         try:
-            folds.append(fold_scores(read_json(path), a.source, a.all_labels))
+            folds.append(fold_scores(read_json(path), a.source, a.all_labels, a.label_blind))
         except ValueError as e:
             raise ValueError(f"{path}: {e}") from None
     p = pool(folds, a.boot, a.seed)
