@@ -48,6 +48,8 @@ def test_scaling_study_tiny_pool(tmp_path, monkeypatch):
     md = (out / "scaling.md").read_text()
     assert "**families**" in md and "**generated**" in md and "| 1 (seed +1) |" in md
     assert "families, 1 objects, one run per training seed" in md
+    lb = json.loads((out / "eval" / "n1_families" / "results.json").read_text())["runs"][0]["by_source"]["gt"]
+    assert "label-blind reference" in md and summary["families"][0]["label_blind"] == lb["label_blind"]["accuracy"][0]
     fam = summary["families"][-1]["per_object"]
     assert len(fam) == 1 and f"| {next(iter(fam))} | " in md  # one family: its first object, row by row
     assert "**families, where the top-1 lands**" in md and summary["families"][-1]["miss_modes"]["hit"] == \

@@ -108,6 +108,8 @@ def _headline(res: dict) -> dict:
     for key in ("per_object", "miss_modes"):  # evaluations made before evaluate gave them have none
         if key in src:
             row[key] = src[key]
+    if "label_blind" in src:  # a reference, not a baseline (evgrasp.metrics.label_blind_hits)
+        row["label_blind"] = src["label_blind"]["accuracy"][0]
     return row
 
 
@@ -209,17 +211,19 @@ def write_outputs(out: Path, summary: dict, command: str) -> None:
     L = [f"Produced by `{command}`. Top-1 at (25 %, 30°) against exact labels at the headline label density, "
          "% [object-bootstrap 95 % interval: the test objects resampled; the binomial one over frames where the "
          "evaluation has no per-object scores]; baselines on the same frames; the margin over the best baseline with "
-         "its object-bootstrap interval.", ""]
+         "its object-bootstrap interval; the label-blind reference (a top-1 drawn among each frame's every labelled "
+         "good grasp, docs/detector.md) beside them, not a baseline.", ""]
     for t in TESTS:
         L += [f"**{t}**", "", "| training objects | training frames | epochs | test frames | detector | mean_centre | "
-              "train_mean | nearest_neighbour | margin over the best |", "|---|---|---|---|---|---|---|---|---|"]
+              "train_mean | nearest_neighbour | margin over the best | label-blind reference |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
         for r0 in summary[t]:
             for k, r in enumerate([r0] + r0.get("replicates", [])):
                 L.append(f"| {r['n_objects']}{f' (seed +{k})' if k else ''} | {r['n_train_frames']} | "
                          f"{r['epochs']:.2f} | {r['frames']} | {pct(r['detector'], _ci(r))} | "
                          f"{pct(r.get('mean_centre'))} | {pct(r.get('train_mean'))} | "
                          f"{pct(r.get('nearest_neighbour'))} | "
-                         f"{100 * r['margin']:+.1f}{_signed(r.get('margin_ci95'))} |")
+                         f"{100 * r['margin']:+.1f}{_signed(r.get('margin_ci95'))} | {pct(r.get('label_blind'))} |")
         L.append("")
     for t in TESTS:
         steps = summary.get("steps", {}).get(t, [])
