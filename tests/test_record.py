@@ -107,6 +107,18 @@ def test_sparse_led_updates_equal_dense_composites(rig, dvs):
         assert abs(int(on_a.sum()) - int(on_b.sum())) <= 0.02 * on_b.sum()
 
 
+def test_bench_phenomena_table_takes_medians_and_prices_rows_against_real():
+    """--phenomena --repeats: each row's median over the rounds, its range, the ratio to clean's median, and
+    1 / median - 1 / real's median CPU s per sim s (hand-worked: real 0.5 -> 2 CPU s per sim s)."""
+    from evgrasp.bench.record import phenomena_table
+
+    t = phenomena_table({"clean": [1.0, 0.8, 1.2], "real": [0.5, 0.4, 0.6], "real, plain": [0.8, 0.25, 0.9]},
+                        {"clean": 10.0, "real": 20.0, "real, plain": 15.0}).splitlines()
+    assert t[1].split()[1:] == ["1.000", "0.800-1.200", "1.00", "10", "-1.000"]
+    assert t[2].split()[1:] == ["0.500", "0.400-0.600", "0.50", "20", "+0.000"]
+    assert t[3].split()[2:] == ["0.800", "0.250-0.900", "0.80", "15", "-0.750"]  # 1 / 0.8 - 2
+
+
 def test_bench_phenomena_rows_each_switch_off_one_group():
     """python -m evgrasp.bench.record --phenomena: besides clean and real, every row is real with exactly
     the fields it names changed (or another pixel), and each changed group differs from real's."""

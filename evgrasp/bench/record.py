@@ -2,12 +2,13 @@
 and the split between physics, rendering, compositing and emulation.
 
     python -m evgrasp.bench.record [--object box_00] [--seconds 4] [--step led_good] [--dense-leds] [--realism clean]
-    python -m evgrasp.bench.record --phenomena [--seconds 2]
+    python -m evgrasp.bench.record --phenomena [--seconds 2] [--repeats 3]
 
 --dense-leds: every pixel gets a composited frame at each LED switching instant (the slower
 reference path) instead of sparse LED-pixel updates.
 --phenomena: clean, real, and real with each phenomenon group switched off in turn, in one process
-(the machine may be shared: compare the rows of one run), as sim s per CPU s and against clean.
+(the machine may be shared: compare the rows of one run), as sim s per CPU s and against clean;
+--repeats R runs the rows in turn R times and gives each row's median and range, and what it costs against real.
 
 Both wall and CPU time (this process) are printed: on a shared machine the CPU figures are
 the ones to compare.
@@ -17,6 +18,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+
+import numpy as np
 
 from evgrasp.cli import run_cli
 from evgrasp.record import SamplingParams, stream_events
@@ -45,6 +48,20 @@ def phenomena() -> list:
         ("real, clean pixel (DVSParams.twin_v02())", {}, DVSParams.twin_v02()),
         ("real + flicker depth 0.1", {"led_optics": dataclasses.replace(o, flicker_depth=0.1)}, None),
     ]
+
+
+def phenomena_table(speeds: dict, events: dict) -> str:
+    """The ``--phenomena`` table: per row (clean first, real second) the median sim s per CPU s over the rounds and
+    its range, against clean, the events per sim s, and the CPU s per simulated s the row costs beyond real
+    (negative: cheaper than real, i.e. minus the cost of what it switches off)."""
+    med = {k: float(np.median(v)) for k, v in speeds.items()}
+    clean, real = list(med)[:2]
+    lines = [f"{'setting':52s} {'sim s/CPU s':>11s} {'range':>13s} {'vs clean':>8s} {'events/sim s':>12s} "
+             f"{'CPU s/sim s vs real':>19s}"]
+    for k, v in speeds.items():
+        lines.append(f"{k:52s} {med[k]:11.3f} {f'{min(v):.3f}-{max(v):.3f}':>13s} {med[k] / med[clean]:8.2f} "
+                     f"{events[k]:12,.0f} {1 / med[k] - 1 / med[real]:+19.3f}")
+    return "\n".join(lines)
 
 
 def measure(rig, t0: int, t1: int, dvs=None, sampling=None) -> dict:
@@ -79,24 +96,32 @@ def main(argv=None) -> int:
     ap.add_argument("--realism", default=RigConfig.realism, choices=("clean", "real"),
                     help=f"RigConfig.realism (default the rig's, {RigConfig.realism!r})")
     ap.add_argument("--phenomena", action="store_true", help="clean, real and real minus each phenomenon")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="--phenomena: rounds over the rows in turn; the table gives each row's median and range")
     a = ap.parse_args(argv)
     if a.seconds is not None and not 0 < a.seconds < float("inf"):
         raise ValueError(f"--seconds must be a positive number of simulated seconds, got {a.seconds}")
+    if a.repeats < 1:
+        raise ValueError(f"--repeats must be at least 1, got {a.repeats}")
     if a.phenomena:
         seconds = a.seconds if a.seconds is not None else 2.0
-        print(f"scene {a.object}, {a.step} + {seconds:.2f} sim s, CPU time of this process, one run")
-        print(f"{'setting':52s} {'sim s/CPU s':>11s} {'vs clean':>8s} {'events/sim s':>12s} {'renders':>7s}")
-        clean = None
+        print(f"scene {a.object}, {a.step} + {seconds:.2f} sim s, CPU time of this process, {a.repeats} round(s) "
+              "over the rows in turn")
+        rows = []
         for label, over, dvs in phenomena():
             rig = GraspRig(RigConfig(**{"object_name": a.object, "realism": "real", **over}), seed=a.seed)
             s = step_named(rig, a.step)
-            t1 = min(rig.duration_us, s.t_start_us + int(seconds * 1e6))
-            r = measure(rig, s.t_start_us, t1, dvs)
-            speed = (t1 - s.t_start_us) / 1e6 / r["cpu_s"]
-            clean = clean or speed
-            print(f"{label:52s} {speed:11.3f} {speed / clean:8.2f} {r['events'] / seconds:12,.0f} "
-                  f"{r['renders']:7d}", flush=True)
+            rows.append((label, rig, s.t_start_us, min(rig.duration_us, s.t_start_us + int(seconds * 1e6)), dvs))
+        speeds = {label: [] for label, *_ in rows}
+        events = {}
+        for _ in range(a.repeats):  # round-robin: a load that comes and goes falls on every row alike
+            for label, rig, t0, t1, dvs in rows:
+                r = measure(rig, t0, t1, dvs)
+                speeds[label].append((t1 - t0) / 1e6 / r["cpu_s"])
+                events[label] = r["events"] / ((t1 - t0) / 1e6)
+        for *_, rig, _, _, _ in rows:
             rig.close()
+        print(phenomena_table(speeds, events))
         return 0
 
     seconds = a.seconds if a.seconds is not None else 4.0
