@@ -119,7 +119,7 @@ def main(argv=None) -> int:
                 r = measure(rig, t0, t1, dvs)
                 speeds[label].append((t1 - t0) / 1e6 / r["cpu_s"])
                 events[label] = r["events"] / ((t1 - t0) / 1e6)
-        for *_, rig, _, _, _ in rows:
+        for _, rig, *_ in rows:
             rig.close()
         print(phenomena_table(speeds, events))
         return 0
