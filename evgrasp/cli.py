@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["USER_ERRORS", "run_cli", "check_output_file"]
+__all__ = ["USER_ERRORS", "run_cli", "check_output_file", "check_not_replacing"]
 
 # Library code raises these for bad input (a wrong value, a missing file or folder); anything else is a bug
 # and keeps its traceback.
@@ -39,3 +39,15 @@ def check_output_file(path, option: str) -> None:
         raise ValueError(f"{option} {p} is a folder; name a file")
     if not p.parent.is_dir():
         raise ValueError(f"{option} {p}: the folder {p.parent} does not exist; make it first or name another file")
+
+
+def check_not_replacing(path, overwrite: bool) -> None:
+    """Before the work: an earlier run's result at ``path`` is kept unless ``overwrite`` (--overwrite) asks to replace
+    it; a FileExistsError saying so otherwise.  None passes."""
+    if path is None or overwrite:
+        return
+    from pathlib import Path  # noqa: PLC0415
+
+    if Path(path).exists():
+        raise FileExistsError(f"{path} exists, an earlier run's result; pass --overwrite to replace it, or write "
+                              "elsewhere")

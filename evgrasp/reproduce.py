@@ -143,7 +143,7 @@ def _reproduce(a, argv) -> int:
     if q:
         freq += ["--trials", "single_static", "default_moving", "--motion-period-s", "0.5"]
     track = [py, "-m", "evgrasp.tracking.evaluate", data / "episodes", "--out", out / "tracking", "--trials",
-             str(min(40, 2 * n_obj)), "--seed", str(a.seed)] + ([] if q else ["--noise-hz", "0,1,5"])
+             str(min(40, 2 * n_obj)), "--seed", str(a.seed), "--overwrite"] + ([] if q else ["--noise-hz", "0,1,5"])
     independent([("frequency", out / "frequency.json", freq), ("tracking", out / "tracking" / "results.json", track)])
     ds = out / "dataset"
     stage("dataset", ds / "splits.json",
@@ -161,15 +161,17 @@ def _reproduce(a, argv) -> int:
     for i in range(0, len(splits), 2 if side else 1):
         group = splits[i:i + 2] if side else splits[i:i + 1]
         stage("train", [runs / sp / "finished.json" for sp in group], train[i:i + len(group)], parallel=side)
-    stage("evaluate", out / "detect_eval" / "results.json",
-          [[py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval", "--source", "gt", "--time"],
+    # A stage that runs (not done, or --redo) replaces what an interrupted or earlier run of it left: --overwrite.
+    stage("evaluate", [out / "detect_eval" / "results.json", out / "detect_eval_tracked" / "results.json"],
+          [[py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval", "--source", "gt", "--time",
+            "--overwrite"],
            [py, "-m", "evgrasp.detect.evaluate", runs, ds, "--out", out / "detect_eval_tracked", "--source",
-            "tracked"]])
+            "tracked", "--overwrite"]])
     # the top-1 of every EXECUTE_EVERY-th test frame of each object, picked up in the twin's physics (Section VI's
     # question asked of the gripper), beside the labelled good grasps of the same episodes and the baselines
     stage("execute", out / "detect_execute.json",
           [[py, "-m", "evgrasp.detect.execute", runs, ds, data / "episodes", "--every", str(EXECUTE_EVERY),
-            "--workers", str(a.workers), "--seed", str(a.seed), "--json", out / "detect_execute.json"]])
+            "--workers", str(a.workers), "--seed", str(a.seed), "--json", out / "detect_execute.json", "--overwrite"]])
     write_report(out, report, quick=q, command="python generate.py reproduce " + " ".join(argv or sys.argv[2:]))
     print(f"report: {report} ({time.perf_counter() - t0:.0f} s)")
     return 0

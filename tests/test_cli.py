@@ -69,6 +69,26 @@ def test_stage_commands_answer_user_errors_in_one_line(tmp_path, args, says):
     assert not (tmp_path / "run").exists() and not (tmp_path / "paper").exists()  # nothing made for a bad call
 
 
+@pytest.mark.parametrize("args, old", [
+    (["-m", "evgrasp.detect.execute", "--labels", "{tmp}/e", "--json", "{tmp}/old.json"], "old.json"),
+    (["-m", "evgrasp.studies.antipodal", "{tmp}/r", "{tmp}/d", "{tmp}/e", "--json", "{tmp}/old.json"], "old.json"),
+    (["-m", "evgrasp.studies.event_stats", "{tmp}/ep.h5", "--out", "{tmp}/o"], "o/event_stats.json"),
+    (["-m", "evgrasp.tracking.evaluate", "{tmp}/e", "--out", "{tmp}/o"], "o/results.json"),
+])
+def test_result_writers_keep_an_earlier_result_unless_overwrite(tmp_path, args, old):
+    """A command whose result file exists refuses before any work, in one line naming --overwrite, and leaves the
+    file as it was (detect.evaluate's case, with a real run and dataset: tests/test_detect_train.py)."""
+    (tmp_path / "o").mkdir()
+    (tmp_path / "ep.h5").write_bytes(b"")  # passes event_stats' is-a-file check; the refusal comes first
+    (tmp_path / old).write_text("earlier")
+    code, err = _run([a.format(tmp=tmp_path) for a in args])
+    assert code == 2 and "Traceback" not in err, err
+    assert f"{tmp_path / old} exists" in err and "--overwrite" in err.strip().splitlines()[-1]
+    assert (tmp_path / old).read_text() == "earlier"
+    code, err = _run([a.format(tmp=tmp_path) for a in args] + ["--overwrite"])
+    assert "exists, an earlier run's result" not in err  # with --overwrite it goes on (and fails on the missing input)
+
+
 def test_run_cli_maps_user_errors_and_keeps_bugs(capsys):
     def bad_value(argv):
         raise ValueError("--x must be positive")

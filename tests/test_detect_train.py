@@ -418,6 +418,15 @@ def test_train_cli_and_evaluate_tables(tiny_dataset, overfit_run, tmp_path):
     ra = json.loads((tmp_path / "eval_all" / "results.json").read_text())["runs"][0]
     assert ra["split"] == "all" and ra["n_frames"] == info.n_frames
     assert list(ra["by_source"]["gt"]["baselines"]) == ["mean_centre"]
+    # a second evaluation into the same folder keeps the first one's results unless --overwrite asks
+    done = tmp_path / "eval_all" / "results.json"
+    before = done.read_bytes()
+    done.write_text(json.dumps({"runs": [], "marker": 1}))
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        evaluate_main([str(run), str(tiny_dataset), "--split", "all", "--out", str(tmp_path / "eval_all")])
+    assert json.loads(done.read_text()) == {"runs": [], "marker": 1}
+    evaluate_main([str(run), str(tiny_dataset), "--split", "all", "--out", str(tmp_path / "eval_all"), "--overwrite"])
+    assert done.read_bytes() == before  # the same evaluation again: the same bytes
 
 
 def test_label_blind_reference_against_the_files_arrays(tiny_dataset):

@@ -51,7 +51,8 @@ def _all_done(tmp_path):
     """The outputs of every stage in tmp_path, as a finished run leaves them (hand-made, small)."""
     for done in ("data/README.md", "tracking/results.json", "dataset/splits.json", "detect/image_wise/finished.json",
                  "detect/image_wise_blocked/finished.json", "detect/object_wise/finished.json",
-                 "detect/family_wise/finished.json", "detect_eval/results.json", "detect_execute.json"):
+                 "detect/family_wise/finished.json", "detect_eval/results.json", "detect_eval_tracked/results.json",
+                 "detect_execute.json"):
         (tmp_path / done).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / done).write_text("{}")
     (tmp_path / "frequency.json").write_text("{}")

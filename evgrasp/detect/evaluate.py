@@ -2,7 +2,7 @@
 
     python -m evgrasp.detect.evaluate RUN DATASET_DIR [--split image_wise|image_wise_blocked|object_wise|
         family_wise|all] [--fold F] [--source gt|tracked] [--all-frames] [--out DIR] [--time] [--score grasp|class]
-        [--good-per-object K]
+        [--good-per-object K] [--overwrite]
 
 RUN: a checkpoint, a run folder (its last.pt), or a folder of run folders (e.g. one image-wise and one
 object-wise run): each run is evaluated on the test fold of its own split (or --split) of DATASET_DIR's
@@ -12,7 +12,8 @@ frame's good grasps (multi-grasp + single); a frame without labels counts as a m
 ``--source``'s annotations (default: the ground truth where the dataset has it, else the tracked labels, as in a
 dataset made from a recording).  The baselines of :mod:`evgrasp.detect.baselines` are scored on the same frames,
 and the labelled bad grasps as if they were predictions (how often the metric accepts a bad grasp).  Writes
-OUT/results.json, OUT/tables.md and OUT/fig15.png.
+OUT/results.json, OUT/tables.md and OUT/fig15.png; an earlier evaluation's results in OUT are kept unless
+--overwrite.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 
 from evgrasp import metrics
-from evgrasp.cli import run_cli
+from evgrasp.cli import check_not_replacing, run_cli
 from evgrasp.io import shown_path, write_json_atomic
 from evgrasp.markers import AUX_EDGES, GRASP_EDGES
 
@@ -305,11 +306,18 @@ def plot_detections(frames, gts, dets, titles, path, multi_threshold=0.3, max_mu
     plt.close(fig)
 
 
+def default_out(run) -> Path:
+    """evaluate's output folder when none is given: RUN/eval (beside the checkpoint when RUN is one)."""
+    return (Path(run) if Path(run).is_dir() else Path(run).parent) / "eval"
+
+
 def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all_frames=False,
-             n_figure=5, timing=False, seed=0, score="grasp", good_per_object: int | None = HEADLINE_GOOD) -> dict:
+             n_figure=5, timing=False, seed=0, score="grasp", good_per_object: int | None = HEADLINE_GOOD,
+             overwrite: bool = False) -> dict:
     """Evaluate every run under ``run``; write results.json, tables.md, fig15.png to ``out``.
     source: the tables' annotations, one the dataset has (None: "gt" where it has exact labels, else "tracked").
-    good_per_object: the headline's label density (:func:`evaluate_run`); the tables give every label beside it."""
+    good_per_object: the headline's label density (:func:`evaluate_run`); the tables give every label beside it.
+    overwrite: replace the results of an earlier evaluation in ``out`` (else a FileExistsError, before the work)."""
     if source is not None and source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     if split is not None and split not in EVAL_SPLITS:
@@ -324,7 +332,8 @@ def evaluate(run, dataset_dir, out=None, split=None, fold=None, source=None, all
                          f"steps); choose --source from {labelled}")
     if source not in info.sources:
         raise ValueError(f"{dataset_dir} has no '{source}' annotations; choose --source from {labelled}")
-    out = Path(out) if out else (Path(run) if Path(run).is_dir() else Path(run).parent) / "eval"
+    out = Path(out) if out else default_out(run)
+    check_not_replacing(out / "results.json", overwrite)
     out.mkdir(parents=True, exist_ok=True)
     results, table_rows, lines, base_lines, miss_lines, blind_lines = {"runs": []}, {}, [], [], [], []
     for ck in runs:
@@ -423,6 +432,7 @@ def main(argv=None):
                     help="annotations for the tables (default gt, or tracked in a dataset without ground truth)")
     ap.add_argument("--all-frames", action="store_true", help="evaluate every frame, not a test fold")
     ap.add_argument("--out", help="output folder (default RUN/eval)")
+    ap.add_argument("--overwrite", action="store_true", help="replace the results of an earlier evaluation in --out")
     ap.add_argument("--time", action="store_true", help="also time single-core inference")
     ap.add_argument("--score", default="grasp", choices=SCORES,
                     help="rank detections by 1 - p(no grasp) ('grasp') or by the angle class's probability ('class')")
@@ -438,9 +448,8 @@ def main(argv=None):
     if a.good_per_object < 0:
         raise ValueError(f"--good-per-object must be >= 0 (0: every label), got {a.good_per_object}")
     evaluate(a.run, a.dataset, a.out, a.split, a.fold, a.source, a.all_frames, timing=a.time, score=a.score,
-             good_per_object=a.good_per_object)
-    out = Path(a.out) if a.out else (Path(a.run) if Path(a.run).is_dir() else Path(a.run).parent) / "eval"
-    print((out / "tables.md").read_text())
+             good_per_object=a.good_per_object, overwrite=a.overwrite)
+    print(((Path(a.out) if a.out else default_out(a.run)) / "tables.md").read_text())
 
 
 if __name__ == "__main__":

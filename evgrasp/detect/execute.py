@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from evgrasp import metrics
-from evgrasp.cli import run_cli
+from evgrasp.cli import check_not_replacing, run_cli
 from evgrasp.distributed import run_tasks
 from evgrasp.io import EpisodeFile, write_json_atomic
 from evgrasp.timebase import nearest_index
@@ -407,7 +407,10 @@ def main(argv=None):
     ap.add_argument("--mesh-dir", help="the folder of user meshes the episodes were generated with")
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--figure", help="--labels: write the success rates as a PNG here")
+    ap.add_argument("--overwrite", action="store_true", help="replace an earlier run's --json or --figure")
     a = ap.parse_args(argv)
+    for path in (a.json, a.figure):
+        check_not_replacing(path, a.overwrite)
     if a.labels:  # every labelled grasp: nothing to sample, no split, no baselines
         given = [f"--{k}" for k in ("split", "fold", "every", "seed") if getattr(a, k) is not None]
         if given:

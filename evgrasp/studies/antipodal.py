@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from evgrasp import metrics
-from evgrasp.cli import run_cli
+from evgrasp.cli import check_not_replacing, run_cli
 from evgrasp.dataset.format import DatasetFile
 from evgrasp.detect.data import read_frames, read_info, read_positives, split_indices
 from evgrasp.detect.infer import GraspDetector, load_checkpoint, trained_bf16
@@ -118,7 +118,9 @@ def main(argv=None):
     ap.add_argument("--fold", type=int)
     ap.add_argument("--every", type=int, default=20, help="use every N-th test frame of each object")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--overwrite", action="store_true", help="replace an earlier run's --json")
     a = ap.parse_args(argv)
+    check_not_replacing(a.json, a.overwrite)
     res = antipodal_accuracy(a.run, a.dataset, a.episodes, a.split, a.fold, a.every)
     if a.json:
         write_json_atomic(a.json, res, indent=1)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evgrasp.cli import run_cli
+from evgrasp.cli import check_not_replacing, run_cli
 
 __all__ = ["CLASSES", "StatsParams", "supported", "classify_events", "step_stats", "rig_from_config",
            "object_masks", "episode_stats", "markdown_table", "main"]
@@ -209,6 +209,7 @@ def main(argv=None) -> int:
     ap.add_argument("--led-radius-px", type=float, default=StatsParams.led_radius_px)
     ap.add_argument("--support-us", type=int, default=StatsParams.support_us)
     ap.add_argument("--mask-every-ms", type=float, default=StatsParams.mask_every_ms)
+    ap.add_argument("--overwrite", action="store_true", help="replace an earlier run's tables in --out")
     a = ap.parse_args(argv)
     params = StatsParams(a.led_radius_px, a.support_us, a.mask_every_ms)
     for p in a.episodes:
@@ -216,6 +217,8 @@ def main(argv=None) -> int:
             raise FileNotFoundError(f"no episode file {p}; give .h5 files made by generate.py")
     if a.out and Path(a.out).exists() and not Path(a.out).is_dir():
         raise NotADirectoryError(f"--out {a.out} is a file; name a folder for event_stats.json and event_stats.md")
+    if a.out:
+        check_not_replacing(Path(a.out) / "event_stats.json", a.overwrite)
     results = [episode_stats(p, params) for p in a.episodes]
     table = markdown_table(results)
     print(table, end="")

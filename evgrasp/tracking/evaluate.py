@@ -24,14 +24,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
-from evgrasp.cli import run_cli
+from evgrasp.cli import check_not_replacing, run_cli
 from evgrasp.events import make_events
+from evgrasp.io import write_json_atomic, write_text_atomic
 from evgrasp.metrics import binomial_ci
 from evgrasp.timebase import interp_index
 from evgrasp.tracking.filters import METHODS as FILTER_METHODS
@@ -465,6 +465,7 @@ def main(argv=None) -> int:
                     help="TrackerParams.lost_cycles: report a marker lost (NaN) after K cycles below Th_l (0 = off)")
     ap.add_argument("--period-error-us", type=float, default=0.0,
                     help="error of the motion period used by eq. (1) against the arm's true one (µs)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an earlier run's results in --out")
     args = ap.parse_args(argv)
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     unknown = [m for m in methods if m not in METHODS]
@@ -486,6 +487,7 @@ def main(argv=None) -> int:
         ap.error(f"--noise-hz takes comma-separated rates in Hz, e.g. 0,20,100; got {args.noise_hz!r}")
     if not all(np.isfinite(v) and v >= 0 for v in noise_levels):
         ap.error(f"--noise-hz rates must be finite and >= 0, got {args.noise_hz!r}")
+    check_not_replacing(Path(args.out) / "results.json", args.overwrite)
     rng = np.random.default_rng(args.seed)
     if args.synthetic > 0:
         files, sources, what = [], _synthetic_trials(args.synthetic, args.seed), f"{args.synthetic} synthetic trials"
@@ -549,8 +551,8 @@ def main(argv=None) -> int:
                   f"(p95 median {agg['px_p95']['median']:.2f} px), time offset median {agg['ms_best']['median']:.0f} ms "
                   f"(max |·| {agg['ms_best']['max']:.0f} ms), aligned windows inside their steps "
                   f"{100 * agg['window_inside_steps_share']['median']:.0f} % (median).\n")
-    (out / "results.json").write_text(json.dumps(_clean(report), indent=1))
-    (out / "table.md").write_text("\n".join(md))
+    write_text_atomic(out / "table.md", "\n".join(md))
+    write_json_atomic(out / "results.json", _clean(report), indent=1)  # last: its presence says the run finished
     print("\n".join(md))
     print(f"wrote {out / 'results.json'}, {out / 'table.md'} and plots")
     return 0
