@@ -60,6 +60,7 @@ def _run(args):
       "abc"], "--periods takes comma-separated periods"),
     (["-m", "evgrasp.tracking.study", "--methods", "smp,smp", "--out", "{tmp}/run"], "names a method more than once"),
     (["generate.py", "reproduce", "--objects", "0", "--out", "{tmp}/paper"], "--objects and --workers must be at least 1"),
+    (["-m", "evgrasp.formats.aedat4_child", "{tmp}/rec.aedat4"], "the AEDAT 4 reader's child process, not a command"),
 ])
 def test_stage_commands_answer_user_errors_in_one_line(tmp_path, args, says):
     code, err = _run([a.format(tmp=tmp_path) for a in args])

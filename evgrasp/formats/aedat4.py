@@ -6,7 +6,7 @@ that evgrasp installs where no wheel exists. DV uses the top-left origin and µs
 File layout (checked here, for the byte offset of damage): ``#!AER-DAT4.0\\r\\n``, int32 header size, the header
 (a FlatBuffer ``IOHE``: compression, dataTablePosition, infoNode), then packets of (int32 stream id, int32 size,
 size bytes) up to the data table at dataTablePosition. dv-processing 2.1 loops forever on some damaged packets
-and data tables, so it decodes in a child process (``python -m evgrasp.formats.aedat4``) that streams the events
+and data tables, so it decodes in a child process (``python -m evgrasp.formats.aedat4_child``) that streams the events
 back and is stopped when it makes no progress for ``timeout_s``.
 """
 from __future__ import annotations
@@ -129,9 +129,9 @@ class _Child:
 
     def __init__(self, path, t0_us, t1_us, timeout_s):
         env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])  # evgrasp's folder: the child imports this module
+        root = str(Path(__file__).resolve().parents[2])  # evgrasp's folder: the child imports evgrasp
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        args = [sys.executable, "-m", "evgrasp.formats.aedat4", str(path), str(t0_us), str(t1_us)]
+        args = [sys.executable, "-m", "evgrasp.formats.aedat4_child", str(path), str(t0_us), str(t1_us)]
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
         self.fd, self.timeout_s = self.proc.stdout.fileno(), timeout_s
 
@@ -231,7 +231,3 @@ def write_aedat4(path, events, width: int, height: int, overwrite: bool = False)
         del writer  # closes the file (writes the data table)
 
     return write_atomic(path, write, overwrite)
-
-
-if __name__ == "__main__":
-    _child(sys.argv[1], *(None if a == "None" else int(a) for a in sys.argv[2:4]))
