@@ -215,9 +215,9 @@ def main(argv=None) -> int:
     for p in a.episodes:
         if not Path(p).is_file():
             raise FileNotFoundError(f"no episode file {p}; give .h5 files made by generate.py")
-    if a.out and Path(a.out).exists() and not Path(a.out).is_dir():
-        raise NotADirectoryError(f"--out {a.out} is a file; name a folder for event_stats.json and event_stats.md")
     if a.out:
+        if Path(a.out).exists() and not Path(a.out).is_dir():
+            raise NotADirectoryError(f"--out {a.out} is a file; name a folder for event_stats.json and event_stats.md")
         check_not_replacing(Path(a.out) / "event_stats.json", a.overwrite)
     results = [episode_stats(p, params) for p in a.episodes]
     table = markdown_table(results)
